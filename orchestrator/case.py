@@ -258,19 +258,93 @@ class Scheme(_Section):
     omega0: float = Field(0.5, gt=0, le=1, description="implicit: first relaxation factor")
 
 
+ENDPOINT_PROTOCOLS = ("tcp", "tls")
+"""Zenoh link protocols a run may use: reliable, ordered byte streams (the step
+protocol relies on both), plain or with TLS."""
+_WILDCARD_HOSTS = ("0.0.0.0", "::", "[::]")
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
+
+
+def _parse_endpoint(ep: str) -> tuple[str, str, int]:
+    """``"tcp/127.0.0.1:7447"`` -> ``("tcp", "127.0.0.1", 7447)``; zenoh's
+    ``?config`` / ``#metadata`` suffixes are allowed and ignored here.
+
+    Raises
+    ------
+    ValueError
+        Not ``<tcp|tls>/<host>:<port>``; the text says what is wrong.
+    """
+    proto, sep, rest = ep.partition("/")
+    if not sep or proto not in ENDPOINT_PROTOCOLS:
+        raise ValueError(
+            f"endpoint {ep!r} must be <protocol>/<host>:<port> with protocol "
+            f"{' or '.join(ENDPOINT_PROTOCOLS)}, e.g. 'tcp/127.0.0.1:7447'"
+        )
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    host, colon, port = address.rpartition(":")
+    if not colon or not host or host in ("[", "]"):
+        raise ValueError(f"endpoint {ep!r} has no <host>:<port> after {proto}/")
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"endpoint {ep!r}: port must be an integer 1-65535, got {port!r}")
+    if ":" in host and not (host.startswith("[") and host.endswith("]")):
+        raise ValueError(f"endpoint {ep!r}: write an IPv6 address in brackets, e.g. tcp/[::1]:7447")
+    return proto, host.lower(), int(port)
+
+
+def _collide(a: tuple[str, str, int], b: tuple[str, str, int]) -> bool:
+    """Two listen endpoints on one host would bind the same TCP port."""
+    if a[2] != b[2]:
+        return False
+    ha = "127.0.0.1" if a[1] == "localhost" else a[1]
+    hb = "127.0.0.1" if b[1] == "localhost" else b[1]
+    local = _WILDCARD_HOSTS + _LOOPBACK_HOSTS
+    wild = ha in _WILDCARD_HOSTS or hb in _WILDCARD_HOSTS
+    return ha == hb or (wild and ha in local and hb in local)
+
+
 class Tls(_Section):
+    """TLS for a component's links (PEM files, relative to the case file).
+
+    ``root_ca`` is the CA that signed the other processes' certificates;
+    ``certificate`` and ``private_key`` are this process's (needed to listen
+    on a ``tls/`` endpoint, and on both sides for ``mutual`` TLS, where a
+    listener refuses a peer whose certificate ``root_ca`` did not sign).
+    """
+
     root_ca: str
     certificate: str | None = None
     private_key: str | None = None
+    mutual: bool = Field(False, description="mutual TLS: both sides show a certificate")
+    verify_name_on_connect: bool = Field(
+        True, description="the certificate connected to must name the endpoint's host"
+    )
 
     @field_validator("root_ca", "certificate", "private_key")
     @classmethod
     def _paths(cls, v: str | None, info: ValidationInfo) -> str | None:
         return _resolve(v, info)
 
+    @model_validator(mode="after")
+    def _files(self) -> Tls:
+        for key in ("root_ca", "certificate", "private_key"):
+            path = getattr(self, key)
+            if path is not None and not Path(path).is_file():
+                raise _KeyError(key, f"file not found: {path}")
+        if (self.certificate is None) != (self.private_key is None):
+            missing = "private_key" if self.private_key is None else "certificate"
+            raise _KeyError(missing, "certificate and private_key go together")
+        if self.mutual and self.certificate is None:
+            raise _KeyError("mutual", "needs certificate and private_key (both sides show one)")
+        return self
+
 
 class Placement(_Section):
-    """Where one component runs."""
+    """Where one component runs, and how its process joins the run's zenoh network.
+
+    The transport keys (``endpoints``, ``connect``, ``router``, ``tls``,
+    ``access_control``) apply to a component in its own process
+    (``where = "spawn"`` or ``"remote"``).
+    """
 
     where: Literal["local", "spawn", "remote", "fmu"] = "local"
     fmu: str | None = Field(None, description="FMU path, where = 'fmu' (structure only)")
@@ -279,8 +353,10 @@ class Placement(_Section):
     router: str | None = Field(None, description="zenoh router endpoint")
     tls: Tls | None = None
     access_control: str | None = Field(None, description="zenoh access-control file")
-    timeout_s: float = Field(10.0, gt=0, description="liveliness / reply timeout, s")
-    lease_s: float = Field(1.0, gt=0, description="zenoh transport lease, s")
+    timeout_s: float = Field(
+        10.0, gt=0, allow_inf_nan=False, description="liveliness / reply timeout, s"
+    )
+    lease_s: float = Field(1.0, gt=0, allow_inf_nan=False, description="zenoh transport lease, s")
 
     _tuples = field_validator("endpoints", "connect", mode="before")(_as_tuple)
 
@@ -300,6 +376,47 @@ class Placement(_Section):
                 raise _KeyError("fmu", f"FMU not found: {self.fmu}")
         return self
 
+    @model_validator(mode="after")
+    def _transport(self) -> Placement:
+        if self.where in ("local", "fmu"):
+            for key in ("endpoints", "connect", "router", "tls", "access_control"):
+                if getattr(self, key):
+                    raise _KeyError(
+                        key,
+                        f"needs where = 'spawn' or 'remote' (where = {self.where!r} runs the "
+                        "component inside the orchestrator's process, without zenoh)",
+                    )
+            return self
+        named = [("endpoints", ep) for ep in self.endpoints]
+        named += [("connect", ep) for ep in self.connect]
+        named += [("router", self.router)] if self.router else []
+        parsed = {}
+        for key, ep in named:
+            try:
+                parsed[ep] = _parse_endpoint(ep)
+            except ValueError as exc:
+                raise _KeyError(key, str(exc)) from None
+        for key, ep in named:
+            if parsed[ep][0] == "tls" and self.tls is None:
+                raise _KeyError(key, f"endpoint {ep!r} is tls/ but the component has no tls table")
+            if parsed[ep][0] != "tls" and self.tls is not None:
+                raise _KeyError(
+                    key,
+                    f"endpoint {ep!r} is not encrypted although the component has a tls table: "
+                    f"write it as tls/{ep.partition('/')[2]}",
+                )
+        if len(set(self.endpoints)) != len(self.endpoints):
+            raise _KeyError("endpoints", f"lists an endpoint twice: {list(self.endpoints)}")
+        if self.router is not None and any(
+            _collide(parsed[self.router], parsed[ep]) for ep in self.endpoints
+        ):
+            raise _KeyError(
+                "router", f"{self.router!r} is one of the component's own listen endpoints"
+            )
+        if self.access_control is not None and not Path(self.access_control).is_file():
+            raise _KeyError("access_control", f"file not found: {self.access_control}")
+        return self
+
 
 class Components(_Section):
     structure: Placement = Placement()
@@ -310,6 +427,34 @@ class Components(_Section):
         if self.fluid.where == "fmu" or self.fluid.fmu is not None:
             raise _KeyError(
                 "fluid.where", "'fmu' is only available for the structure; use local/spawn/remote"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _one_network(self) -> Components:
+        s, f = self.structure, self.fluid
+        if s.where not in ("spawn", "remote") or f.where not in ("spawn", "remote"):
+            return self
+        for a, b in (("structure", "fluid"), ("fluid", "structure")):
+            pa, pb = getattr(self, a), getattr(self, b)
+            for ep in pa.endpoints:
+                x = _parse_endpoint(ep)
+                if any(_collide(x, _parse_endpoint(o)) for o in pb.endpoints):
+                    raise _KeyError(
+                        f"{b}.endpoints",
+                        f"{ep!r} collides with the {a}'s listen endpoint: both would bind "
+                        f"port {x[2]} on one host; give each component its own port",
+                    )
+                if pb.router is not None and _collide(x, _parse_endpoint(pb.router)):
+                    raise _KeyError(
+                        f"{b}.router", f"{pb.router!r} is the {a}'s own listen endpoint"
+                    )
+        if (s.tls is None) != (f.tls is None):
+            without = "fluid" if f.tls is None else "structure"
+            raise _KeyError(
+                f"{without}.tls",
+                "is required: the other component uses TLS, and every process of a run "
+                "(the orchestrator too) speaks the same link protocol",
             )
         return self
 

@@ -34,6 +34,7 @@ COMMAND_GROUPS = (
     "components.structure.cli:register",  # rom build
     "components.structure.fmu.cli:register",  # export-fmu
     "orchestrator.serve:register",  # serve (a component as a zenoh process)
+    "orchestrator.transport.router:register",  # router (a zenoh router, no zenohd)
 )
 
 

@@ -97,6 +97,7 @@ def _tls(placement: Any) -> TlsSettings | None:
         certificate=tls.certificate,
         private_key=tls.private_key,
         mutual=bool(getattr(tls, "mutual", False)),
+        verify_name_on_connect=bool(getattr(tls, "verify_name_on_connect", True)),
     )
 
 
@@ -201,10 +202,12 @@ class Cluster:
                     f"components.{m.name}.where",
                     f"{m.where!r}: a distributed run needs both components 'spawn' or 'remote'",
                 )
-            if m.where == "remote" and not _placement(case, m.name).endpoints:
+            p = _placement(case, m.name)
+            if m.where == "remote" and not p.endpoints and not p.router:
                 raise SetupError(
                     f"components.{m.name}.endpoints",
-                    "is required when where = 'remote' (the endpoints the process listens on)",
+                    "is required when where = 'remote' (the endpoints the process listens "
+                    "on), unless it joins through a router",
                 )
         self._own_log_dir = log_dir is None  # removed at close when every process exited cleanly
         self.log_dir = (
@@ -362,7 +365,9 @@ class Cluster:
             m = self.members[name]
             if m.where == "remote":
                 parts.append(
-                    f"{name!r} (remote, expected on {', '.join(m.listen)}; start it with "
+                    f"{name!r} (remote, expected on "
+                    f"{', '.join(m.listen) or 'router ' + str(_placement(self.case, name).router)}"
+                    "; start it with "
                     f"`panel-cosim serve {name} <case.toml> --run-id {self.run_id}`)"
                 )
             else:

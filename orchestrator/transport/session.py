@@ -58,13 +58,20 @@ class TlsSettings:
         This process's certificate and key: needed to listen on a ``tls/``
         endpoint, and on both sides for mutual TLS.
     mutual : bool
-        Require client certificates (mTLS).
+        Mutual TLS: a listener requires the connecting side's certificate,
+        signed by ``root_ca`` (zenoh's ``enable_mtls``); needs ``certificate``
+        and ``private_key``.
+    verify_name_on_connect : bool
+        Check that the certificate of the endpoint connected to names its host
+        (subjectAltName DNS name or IP address); zenoh's default, keep it on
+        unless the certificates cannot name the hosts.
     """
 
     root_ca: str
     certificate: str | None = None
     private_key: str | None = None
     mutual: bool = False
+    verify_name_on_connect: bool = True
 
 
 @dataclass(frozen=True)
@@ -80,9 +87,14 @@ class SessionSettings:
         Endpoints of other processes (or a router) to connect to; zenoh retries
         until they are up.
     mode : str
-        ``"peer"`` (default) or ``"client"`` (everything through a router).
+        ``"peer"`` (default), ``"client"`` (everything through a router) or
+        ``"router"`` (a zenoh router, :mod:`orchestrator.transport.router`). A
+        peer with a ``router`` and no ``listen`` endpoints runs as a client of
+        that router: it can be reached only through the router, and zenoh
+        forwards to such a process only in client mode.
     router : str, optional
-        Endpoint of a zenoh router (``zenohd``), added to ``connect``.
+        Endpoint of a zenoh router (``panel-cosim router`` or ``zenohd``), added
+        to ``connect``.
     lease_s : float
         Transport lease, in s (see :data:`DEFAULT_LEASE_S`).
     tls : TlsSettings, optional
@@ -132,8 +144,10 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
         An unknown mode, a non-positive lease, a missing TLS or ACL file, or a
         value zenoh rejects; the text names the setting.
     """
-    if settings.mode not in ("peer", "client"):
-        raise SetupError("transport.mode", f"must be 'peer' or 'client', got {settings.mode!r}")
+    if settings.mode not in ("peer", "client", "router"):
+        raise SetupError(
+            "transport.mode", f"must be 'peer', 'client' or 'router', got {settings.mode!r}"
+        )
     if not settings.lease_s > 0:
         raise SetupError("transport.lease_s", f"must be > 0, got {settings.lease_s}")
     if settings.config_file:
@@ -144,10 +158,14 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
             raise SetupError("transport.config_file", f"zenoh rejected it: {exc}") from None
     else:
         config = zenoh.Config()
+    mode = effective_mode(settings)
     connect = list(settings.connect) + ([settings.router] if settings.router else [])
+    if mode == "client" and settings.router:
+        # a client keeps one link, to the first endpoint it reaches: the router
+        connect = [settings.router]
     lease_ms = max(int(round(settings.lease_s * 1000)), 100)
     entries: list[tuple[str, str, Any]] = [
-        ("transport.mode", "mode", settings.mode),
+        ("transport.mode", "mode", mode),
         ("transport.listen", "listen/endpoints", list(settings.listen)),
         ("transport.connect", "connect/endpoints", connect),
         ("transport.scouting", "scouting/multicast/enabled", False),
@@ -168,7 +186,18 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
                 entries.append(
                     ("tls.private_key", f"{tls_prefix}/{role}_private_key", tls.private_key)
                 )
+        if tls.mutual and not tls.certificate:
+            raise SetupError(
+                "tls.mutual", "needs certificate and private_key (both sides show one)"
+            )
         entries.append(("tls.mutual", f"{tls_prefix}/enable_mtls", bool(tls.mutual)))
+        entries.append(
+            (
+                "tls.verify_name_on_connect",
+                f"{tls_prefix}/verify_name_on_connect",
+                bool(tls.verify_name_on_connect),
+            )
+        )
         for name in ("root_ca", "certificate", "private_key"):
             path = getattr(tls, name)
             if path and not Path(path).is_file():
@@ -187,6 +216,14 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
         except Exception as exc:
             raise SetupError("access_control", f"zenoh rejected the ACL file: {exc}") from None
     return config
+
+
+def effective_mode(settings: SessionSettings) -> str:
+    """The zenoh mode ``settings`` open: ``settings.mode``, except that a peer
+    with a router and no listen endpoints is a client of the router."""
+    if settings.mode == "peer" and settings.router and not settings.listen:
+        return "client"
+    return settings.mode
 
 
 def open_session(settings: SessionSettings) -> zenoh.Session:

@@ -1,0 +1,171 @@
+"""``panel-cosim router``: a zenoh router from the Python package, no ``zenohd`` needed.
+
+When the hosts of a run cannot all reach each other (firewalls, NAT), every
+process connects to one router that all of them can reach, and the router
+forwards the messages. This command runs that router inside zenoh-python
+(``mode = "router"``), with multicast scouting off like every session of a
+run, until Ctrl-C or SIGTERM::
+
+    panel-cosim router --listen tcp/0.0.0.0:7447
+    panel-cosim router --case case.toml      # the router, TLS and ACL of the case
+
+With ``--case``, the router listens on the ``router`` endpoint(s) named in
+the case's ``[components.*]`` tables and takes their ``tls`` and
+``access_control`` settings (a component with a router and no ``endpoints``
+of its own is a zenoh client of the router: it is reachable only through it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import zenoh
+
+from components.errors import SetupError
+from orchestrator.transport.session import (
+    DEFAULT_LEASE_S,
+    SessionSettings,
+    TlsSettings,
+    open_session,
+)
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""Where the router listens when neither ``--listen`` nor ``--case`` says."""
+
+__all__ = ["DEFAULT_ENDPOINT", "open_router", "router_settings", "router_settings_of_case"]
+
+
+def router_settings(
+    listen: Sequence[str] = (DEFAULT_ENDPOINT,),
+    *,
+    lease_s: float = DEFAULT_LEASE_S,
+    tls: TlsSettings | None = None,
+    access_control: str | None = None,
+) -> SessionSettings:
+    """Session settings of a router listening on ``listen``.
+
+    Parameters
+    ----------
+    listen : sequence of str
+        Endpoints the router listens on (at least one).
+    lease_s : float
+        The router's transport lease, s: how soon the processes notice a
+        stopped router.
+    tls : TlsSettings, optional
+        Certificates, for ``tls/`` endpoints.
+    access_control : str, optional
+        A zenoh access-control JSON5 file, applied by the router to what it
+        forwards.
+    """
+    if not listen:
+        raise SetupError("--listen", "the router needs at least one endpoint to listen on")
+    return SessionSettings(
+        listen=tuple(listen),
+        mode="router",
+        lease_s=lease_s,
+        tls=tls,
+        access_control=access_control,
+    )
+
+
+def router_settings_of_case(case: Any) -> SessionSettings:
+    """The router a case names: its ``router`` endpoints, with the TLS and
+    access-control settings (and the shortest lease) of the components that use it.
+
+    Raises
+    ------
+    SetupError
+        No component of the case names a router.
+    """
+    placements = [
+        getattr(case.components, n)
+        for n in ("structure", "fluid")
+        if getattr(case.components, n).router
+    ]
+    if not placements:
+        raise SetupError(
+            "components.structure.router", "the case names no router (nor does the fluid's table)"
+        )
+    tls = next((p.tls for p in placements if p.tls is not None), None)
+    return router_settings(
+        tuple(dict.fromkeys(p.router for p in placements)),
+        lease_s=min(p.lease_s for p in placements),
+        tls=None
+        if tls is None
+        else TlsSettings(
+            root_ca=tls.root_ca,
+            certificate=tls.certificate,
+            private_key=tls.private_key,
+            mutual=tls.mutual,
+            verify_name_on_connect=tls.verify_name_on_connect,
+        ),
+        access_control=next((p.access_control for p in placements if p.access_control), None),
+    )
+
+
+def open_router(settings: SessionSettings) -> zenoh.Session:
+    """Open a router session (``settings.mode`` must be ``"router"``); close it to stop."""
+    if settings.mode != "router":
+        raise SetupError(
+            "transport.mode", f"a router session needs mode 'router', got {settings.mode!r}"
+        )
+    return open_session(settings)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    if args.case is not None:
+        from orchestrator.case import load_case
+
+        settings = router_settings_of_case(load_case(args.case))
+        if args.listen:
+            settings = replace(settings, listen=tuple(args.listen))
+    else:
+        settings = router_settings(tuple(args.listen or (DEFAULT_ENDPOINT,)))
+    if args.lease is not None:
+        if not args.lease > 0:
+            raise SetupError("--lease", f"must be > 0, got {args.lease}")
+        settings = replace(settings, lease_s=float(args.lease))
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = open_router(settings)
+    try:
+        log.info("router %s listening on %s", session.info.zid(), list(settings.listen))
+        print(
+            f"panel-cosim router: listening on {', '.join(settings.listen)} (Ctrl-C to stop)",
+            flush=True,
+        )
+        try:
+            while not stop.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+        return 0
+    finally:
+        session.close()
+        signal.signal(signal.SIGTERM, previous)
+
+
+def register(subparsers: Any) -> None:
+    """Add ``router`` to the ``panel-cosim`` command line."""
+    p = subparsers.add_parser(
+        "router",
+        help="run a zenoh router (for hosts that cannot reach each other directly)",
+        description="Run a zenoh router inside this process until Ctrl-C or SIGTERM.",
+    )
+    p.add_argument(
+        "--listen",
+        nargs="+",
+        metavar="ENDPOINT",
+        help=f"endpoints to listen on (default: the case's router, else {DEFAULT_ENDPOINT})",
+    )
+    p.add_argument("--case", help="take the router endpoint, TLS and access control from a case")
+    p.add_argument("--lease", type=float, help=f"transport lease, s (default {DEFAULT_LEASE_S:g})")
+    p.set_defaults(func=_serve)
