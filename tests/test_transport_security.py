@@ -166,4 +166,4 @@ def test_bad_tls_and_acl_settings_are_setup_errors(tmp_path) -> None:
     with pytest.raises(SetupError, match="access_control: file"):
         build_config(SessionSettings(access_control=str(tmp_path / "none.json5")))
     with pytest.raises(SetupError, match="transport.mode"):
-        build_config(SessionSettings(mode="router"))
+        build_config(SessionSettings(mode="bogus"))

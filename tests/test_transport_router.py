@@ -1,0 +1,120 @@
+"""A run through ``panel-cosim router`` on loopback: the components and the
+orchestrator listen nowhere and connect only to the router (zenoh clients of
+it), so every message goes through the router; the results are the in-process
+run's bit for bit, and the router stops cleanly on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from components.errors import SetupError
+from orchestrator.case import parse_case
+from orchestrator.recorder import read_results
+from orchestrator.transport.distributed import component_settings, run_distributed
+from orchestrator.transport.router import router_settings, router_settings_of_case
+from orchestrator.transport.session import build_config, effective_mode
+from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
+from tests.transport_procs import ROOT, endpoint, stop
+
+CLI = [sys.executable, "-m", "orchestrator.cli"]
+
+
+def _router_only(router: str, timeout_s: float = 30.0) -> str:
+    table = f'where = "remote"\nrouter = "{router}"\ntimeout_s = {timeout_s}\n'
+    return (
+        '[transport]\nrun_id = "via-router"\n'
+        f"[components.structure]\n{table}[components.fluid]\n{table}"
+    )
+
+
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    with open(log, "ab") as out:
+        return subprocess.Popen(
+            cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+
+def _wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in log.read_text(errors="replace"):
+            return
+        assert proc.poll() is None, log.read_text(errors="replace")
+        time.sleep(0.05)
+    raise AssertionError(f"no {text!r} in {log}: {log.read_text(errors='replace')}")
+
+
+def test_router_only_components_cannot_reach_each_other_directly(tmp_path) -> None:
+    """The session configs of a router-only case: clients, listening nowhere,
+    connecting to the router alone, multicast scouting off."""
+    router = endpoint()
+    case = parse_case(_router_only(router), tmp_path)
+    for name in ("structure", "fluid"):
+        settings = component_settings(case, name)
+        assert effective_mode(settings) == "client"
+        config = build_config(settings)
+        assert json.loads(config.get_json("mode")) == "client"
+        assert json.loads(config.get_json("listen/endpoints")) == []
+        assert json.loads(config.get_json("connect/endpoints")) == [router]
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    r = router_settings_of_case(case)
+    assert r.mode == "router" and r.listen == (router,)
+    assert json.loads(build_config(r).get_json("listen/endpoints")) == [router]
+
+
+@pytest.mark.timeout(60)
+def test_run_through_the_router_equals_in_process(
+    tmp_path,
+    rom_file,  # noqa: F811 - the fixture imported above
+    reference,  # noqa: F811
+) -> None:
+    router = endpoint()
+    case = _case(tmp_path, rom_file, "routed", placement=_router_only(router))
+    case_file = tmp_path / "routed.toml"
+    case_file.write_text(case.source_text)
+    # the router from the case file, as a user would start it
+    r = _start([*CLI, "router", "--case", str(case_file)], tmp_path / "router.log")
+    procs = []
+    try:
+        _wait_for_line(tmp_path / "router.log", f"listening on {router}", r)
+        procs = [
+            _start(
+                [sys.executable, "-m", f"components.{n}", str(case_file), "--wait", "60"],
+                tmp_path / f"{n}.log",
+            )
+            for n in ("structure", "fluid")
+        ]
+        result = run_distributed(case)
+        _assert_same(reference, read_results(result.rundir))
+        for p in procs:
+            assert p.wait(15) == 0  # served one run and left cleanly
+        assert r.poll() is None  # the router outlives runs
+        r.send_signal(signal.SIGTERM)
+        assert r.wait(10) == 0
+    finally:
+        for p in (*procs, r):
+            stop(p)
+
+
+@pytest.mark.timeout(30)
+def test_router_command_errors(tmp_path) -> None:
+    case_file = tmp_path / "no_router.toml"
+    case_file.write_text('[components.structure]\nwhere = "spawn"\n')
+    out = subprocess.run(
+        [*CLI, "router", "--case", str(case_file)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
+    assert out.returncode == 2, out.stderr
+    assert "components.structure.router: the case names no router" in out.stderr
+    with pytest.raises(SetupError, match="at least one endpoint"):
+        router_settings(())
