@@ -11,9 +11,11 @@ for a native build, the CPU model and flags (a cached build needs no compiler):
 The kernel implements exactly the algorithm and the Newton criterion of
 :mod:`components.structure.newmark` (see there), with K3 stored
 symmetric-packed over its distinct monomials. :class:`FastNewmark` has the
-interface of :class:`~components.structure.newmark.NewmarkNewton`;
+interface of :class:`~components.structure.newmark.NewmarkNewton`,
+:class:`FastEnergyNewmark` that of the energy-conserving
+:class:`~components.structure.newmark.EnergyNewmark` (``rk_step_ec``);
 :class:`BatchNewmark` advances B independent parameter points (each its own
-tau and load) in one call.
+tau and load) in one call, with either scheme.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from components.structure.newmark import (
     DEFAULT_DT,
     DEFAULT_MAX_ITER,
     DEFAULT_TOL,
+    SCHEMES,
     NewmarkBase,
 )
 from components.structure.rom import Rom
@@ -224,6 +227,10 @@ def library() -> ctypes.CDLL:
         lib.rk_step.argtypes = [vp] * 11 + [cp, sz]
         lib.rk_step_batch.restype = ip
         lib.rk_step_batch.argtypes = [vp, vp, ip] + [vp] * 11 + [cp, sz]
+        lib.rk_step_ec.restype = ip
+        lib.rk_step_ec.argtypes = lib.rk_step.argtypes
+        lib.rk_step_ec_batch.restype = ip
+        lib.rk_step_ec_batch.argtypes = lib.rk_step_batch.argtypes
         # rom_surface.c: the structural component's load projection and outputs
         lib.rs_load.restype = None
         lib.rs_load.argtypes = [ip, ip] + [vp] * 4
@@ -231,6 +238,8 @@ def library() -> ctypes.CDLL:
         lib.rs_outputs.argtypes = [ip, ip] + [vp] * 5
         lib.rs_step.restype = ip
         lib.rs_step.argtypes = [vp] * 11 + [cp, sz, ip, ip] + [vp] * 6
+        lib.rs_step_ec.restype = ip
+        lib.rs_step_ec.argtypes = lib.rs_step.argtypes
         _LIB = lib
     return _LIB
 
@@ -350,7 +359,7 @@ class FastNewmark(NewmarkBase):
         self._F = np.zeros(n)
         self._shape = (n,)
         k = self._kernel
-        self._call = k.lib.rk_step
+        self._call = k.lib.rk_step_ec if self.scheme == "energy" else k.lib.rk_step
         # ctypes objects built once: a call converts nothing
         self._args = (
             k.handle,
@@ -451,6 +460,17 @@ class FastNewmark(NewmarkBase):
         self._kernel.check(st, self._report.residual)
 
 
+class FastEnergyNewmark(FastNewmark):
+    """The energy-conserving scheme (``rk_step_ec``) behind the same books.
+
+    Same parameters and behaviour as
+    :class:`~components.structure.newmark.EnergyNewmark` (the numpy reference
+    it is tested against); ``beta`` and ``gamma`` must be 1/4 and 1/2.
+    """
+
+    scheme = "energy"
+
+
 class SurfaceStep:
     """A :class:`FastNewmark` step fused with the surface side of the
     structural component (``csrc/rom_surface.c``): one C call computes the
@@ -503,7 +523,7 @@ class SurfaceStep:
         lib = integ._kernel.lib
         ni, Ni = ctypes.c_int(n), ctypes.c_int(N)
         surf = (_vp(negT), _vp(Fpc), _vp(self.p), _vp(phi), _vp(phix), _vp(self.out))
-        self._call = lib.rs_step
+        self._call = lib.rs_step_ec if integ.scheme == "energy" else lib.rs_step
         self._args = (*integ._args, ni, Ni, *surf)
         self._out_call = lib.rs_outputs
         self._out_args = (
@@ -556,6 +576,9 @@ class BatchNewmark:
         Loads at ``t0`` for the consistent initial accelerations.
     t0 : float
         Initial time, s (shared by all points).
+    scheme : {"newmark", "energy"}
+        Newmark-beta (``rk_step_batch``) or the energy-conserving scheme
+        (``rk_step_ec_batch``, average acceleration only).
 
     Notes
     -----
@@ -581,9 +604,19 @@ class BatchNewmark:
         tol: float = DEFAULT_TOL,
         max_iter: int = DEFAULT_MAX_ITER,
         component: str = "structure",
+        scheme: str = "newmark",
     ) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise SetupError("integrator.dt", f"must be finite and > 0, got {dt}")
+        if scheme not in SCHEMES:
+            raise SetupError("integrator.scheme", f"unknown scheme {scheme!r}; allowed: {SCHEMES}")
+        if scheme == "energy" and (beta != 0.25 or gamma != 0.5):
+            raise SetupError(
+                "integrator.beta",
+                "the energy-conserving scheme is average acceleration only "
+                f"(beta = 0.25, gamma = 0.5), got beta={beta}, gamma={gamma}",
+            )
+        self.scheme = scheme
         if not (np.isfinite(tol) and tol > 0) or int(max_iter) < 1:
             raise SetupError("integrator.tol", f"tol > 0 and max_iter >= 1 needed, got {tol}")
         self.rom = rom
@@ -618,7 +651,7 @@ class BatchNewmark:
         self._failed = ctypes.c_int(-1)
         self._work = kern.work_for_batch(B)
         self._opts = _options(self.dt, self.beta, self.gamma, self.tol, self.max_iter)
-        self._call = kern.lib.rk_step_batch
+        self._call = kern.lib.rk_step_ec_batch if scheme == "energy" else kern.lib.rk_step_batch
         self._F = np.zeros((B, n))
         self._args = (
             kern.handle,
@@ -742,6 +775,8 @@ class BatchStep:
         self.load_args = [m._surface.load_args(self.F[b]) for b, m in enumerate(members)]
         self.opts = _Options()
         ctypes.pointer(self.opts)[0] = integs[0]._opts
+        lib = k.lib
+        self._call = lib.rk_step_ec_batch if integs[0].scheme == "energy" else lib.rk_step_batch
         self.args = (
             k.handle,
             ctypes.byref(self.opts),
@@ -811,7 +846,7 @@ class BatchStep:
             self.tau[b] = integ._tau_buf
             self.state[:, b] = integ.state_buffer
         self.opts.dt = integs[0]._opts.dt
-        st = self.kernel.lib.rk_step_batch(*self.args)
+        st = self._call(*self.args)
         if st:
             b = self.failed.value
             m, integ = members[b], integs[b]

@@ -34,6 +34,23 @@ last residual ``max|R|``; the state is left at the start of the failed step.
 The C kernel (:mod:`components.structure.kernel`) implements the same
 algorithm and criterion.
 
+Energy-conserving option (:class:`EnergyNewmark`, ``scheme = "energy"``):
+the same average-acceleration kinematics with a discrete-gradient internal
+force (Gonzalez 1996; Simo and Tarnow 1992),
+
+    q1 = q0 + dt (v0 + v1) / 2
+    M (v1 - v0) / dt + D (v0 + v1) / 2 + fbar(q0, q1) = (P0 + F + G(q1, v1)) / 2
+    fbar = (f(q0) + 4 f((q0 + q1) / 2) + f(q1)) / 6
+
+Simpson's rule integrates the cubic ``f`` exactly along the segment, so
+``fbar.(q1 - q0) = V(q1) - V(q0)`` when ``f = grad V``: the energy
+``v.M.v/2 + V(q)`` changes per step by exactly the work of the loads and of
+the damping, ``dt (P0 + F + G1)/2 . vbar - dt vbar.D.vbar`` with
+``vbar = (v0 + v1)/2``. ``P0``, the load at the start of the step, is the one
+the consistent acceleration carries (``P0 = M a0 + D v0 + f(q0)``); after the
+step ``a`` is again the consistent ``M^-1 (F + G1 - D v1 - f(q1))``. For a
+linear force it is Newmark. Same Newton criterion, tangent policy and errors.
+
 The integrator classes follow ``scipy.integrate.OdeSolver``: the base class
 keeps the books (state, time, step count, checks, snapshots) and a subclass
 implements ``_step_impl``.
@@ -57,6 +74,8 @@ Load = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarr
 DEFAULT_DT = 1e-5
 DEFAULT_TOL = 1e-10
 DEFAULT_MAX_ITER = 20
+SCHEMES = ("newmark", "energy")
+"""Time-integration schemes: Newmark-beta, and the energy-conserving one."""
 
 
 class NewmarkBase:
@@ -100,6 +119,9 @@ class NewmarkBase:
         Name used in error messages.
     """
 
+    scheme = "newmark"
+    """Which of :data:`SCHEMES` the subclass integrates."""
+
     def __init__(
         self,
         rom: Rom,
@@ -121,6 +143,12 @@ class NewmarkBase:
             raise SetupError("integrator.dt", f"must be finite and > 0, got {dt}")
         if not (np.isfinite(beta) and beta > 0 and np.isfinite(gamma)):
             raise SetupError("integrator.beta", f"beta must be > 0, got beta={beta}, gamma={gamma}")
+        if self.scheme == "energy" and (beta != 0.25 or gamma != 0.5):
+            raise SetupError(
+                "integrator.beta",
+                "the energy-conserving scheme is average acceleration only "
+                f"(beta = 0.25, gamma = 0.5), got beta={beta}, gamma={gamma}",
+            )
         if not (np.isfinite(tol) and tol > 0):
             raise SetupError("integrator.tol", f"must be finite and > 0, got {tol}")
         if int(max_iter) < 1:
@@ -341,4 +369,89 @@ class NewmarkNewton(NewmarkBase):
         self.v = v + dt * ((1.0 - gamma) * a + gamma * an)
         self.a = an
         self.q = qn
+        return it
+
+
+class EnergyNewmark(NewmarkNewton):
+    """Energy-conserving average-acceleration scheme, plain numpy reference.
+
+    The discrete-gradient force ``fbar`` of the module docstring replaces
+    ``f(q1)`` of :class:`NewmarkNewton`; the unknown is ``q1``, with the exact
+    Newton matrix ``2 M/dt^2 + D/dt + (2 Kt(mid) + Kt(q1))/6 - (dG/dq +
+    (2/dt) dG/dv)/2``. ``a`` is the consistent acceleration at the end of each
+    step. See :class:`NewmarkBase` for the parameters (``beta`` and ``gamma``
+    must be 1/4 and 1/2).
+    """
+
+    scheme = "energy"
+
+    def _step_impl(self, F: np.ndarray) -> int:
+        if not np.all(np.isfinite(F)):
+            raise NonFiniteError("modal load F contains NaN or infinite values")
+        dt = self.dt
+        q0, v0, a0 = self.q, self.v, self.a
+        M, D, force = self._M, self._D, self._force
+        f0 = force.force(q0)
+        P0 = M @ a0 + D @ v0 + f0  # F0 + G0, carried by the consistent acceleration
+        J0 = (2.0 / (dt * dt)) * M + D / dt
+        q1 = q0 + dt * v0 + 0.5 * dt * dt * a0
+        scale0 = np.abs(q0).max()
+        refresh_tol = np.sqrt(self.tol)
+        refresh = True
+        lu = None
+        res = 0.0
+        inc = 0.0
+        for it in range(1, self.max_iter + 1):
+            v1 = 2.0 * (q1 - q0) / dt - v0
+            qm = 0.5 * (q0 + q1)
+            if refresh:
+                fm, Km = force.force_and_tangent(qm)
+                f1, K1 = force.force_and_tangent(q1)
+            else:
+                fm, f1 = force.force(qm), force.force(q1)
+            fbar = (f0 + 4.0 * fm + f1) / 6.0
+            load = P0 + F
+            if self.load is not None:
+                G, Gq, Gv = (np.asarray(x, dtype=np.float64) for x in self.load(q1, v1))
+                _check_load(G, Gq, Gv, self.n)
+                load = load + G
+            R = M @ (v1 - v0) / dt + D @ (v0 + v1) / 2.0 + fbar - load / 2.0
+            res = 2.0 * float(np.abs(R).max())  # in the units of F, as NewmarkNewton
+            if refresh:
+                J = J0 + (2.0 * Km + K1) / 6.0
+                if self.load is not None:
+                    J -= (Gq + (2.0 / dt) * Gv) / 2.0
+                lu = lu_factor(J, check_finite=False)
+                if not np.all(np.isfinite(lu[0])) or np.any(np.diag(lu[0]) == 0.0):
+                    raise ConvergenceError(
+                        f"singular Newton matrix at iteration {it}", residual=res
+                    )
+            dq = lu_solve(lu, -R, check_finite=False)
+            q1 = q1 + dq
+            if not np.all(np.isfinite(q1)):
+                raise ConvergenceError(
+                    f"Newton iterate became non-finite at iteration {it}", residual=res
+                )
+            dmax = np.abs(dq).max()
+            scale = max(np.abs(q1).max(), scale0)
+            inc = dmax / scale if scale > 0 else 0.0
+            if dmax <= self.tol * scale:
+                break
+            refresh = dmax > refresh_tol * scale
+        else:
+            raise ConvergenceError(
+                f"Newton did not converge in {self.max_iter} iterations "
+                f"(increment {inc:.3e} > tol {self.tol:.3e})",
+                residual=res,
+            )
+        v1 = 2.0 * (q1 - q0) / dt - v0
+        rhs = F - D @ v1 - force.force(q1)
+        if self.load is not None:
+            G, Gq, Gv = (np.asarray(x, dtype=np.float64) for x in self.load(q1, v1))
+            _check_load(G, Gq, Gv, self.n)
+            rhs = rhs + G
+        a1 = np.linalg.solve(M, rhs)
+        if not (np.all(np.isfinite(a1)) and np.all(np.isfinite(v1))):
+            raise ConvergenceError("the converged state is not finite", residual=res)
+        self.q, self.v, self.a = q1, v1, a1
         return it

@@ -75,7 +75,13 @@ struct rk_model {
     int *tg, *te_off, *te_pair;
     double *te_cnt;
     double *K2pp; /* [n_mono2][npp] */
+    /* LU factors of M (the energy-conserving step's consistent acceleration). */
+    double *Mlu, *Mpiv; /* [n][n], [n] */
+    int M_singular;
 };
+
+static int lu_factor(int n, double *A, double *piv);
+static void lu_solve(int n, const double *LU, const double *piv, double *b);
 
 static void set_msg(char *msg, size_t len, const char *fmt, ...)
 {
@@ -144,6 +150,8 @@ void rk_model_free(rk_model *m)
     free(m->te_off);
     free(m->te_pair);
     free(m->te_cnt);
+    free(m->Mlu);
+    free(m->Mpiv);
     free(m);
 }
 
@@ -394,6 +402,10 @@ rk_model *rk_model_create(const rk_rom *rom, char *msg, size_t msg_len)
     m->pk = (int *)malloc((size_t)m->n_mono2 * sizeof(int));
     if (!m->M || !m->K1 || !m->D || !m->KthT || !m->Fth || !m->pj || !m->pk) goto nomem;
     for (i = 0; i < (int)n2; ++i) m->D[i] = rom->alpha_d * rom->M[i] + rom->beta_d * rom->K1[i];
+    m->Mlu = dup(rom->M, n2);
+    m->Mpiv = dup(NULL, (size_t)n);
+    if (!m->Mlu || !m->Mpiv) goto nomem;
+    m->M_singular = lu_factor(n, m->Mlu, m->Mpiv);
     for (t = 0; t < nT; ++t)
         for (i = 0; i < (int)n2; ++i) m->KthT[(size_t)t * n2 + i] = rom->Kth[(size_t)i * nT + t];
     if (pack_cubic(m, rom->K3)) goto nomem;
@@ -431,12 +443,13 @@ typedef struct {
     double *fp;                                  /* [npp] force in the padded rows */
     double *pp;                                  /* [n_mono2] pair products */
     double *ge;                                  /* [n_te] tangent entry factors */
+    double *f0, *fm, *qm; /* [n] (stride npp): energy step, f(q_n), f(midpoint), midpoint */
 } work_t;
 
 static size_t work_doubles(const rk_model *m)
 {
     size_t n = (size_t)m->n, np = (size_t)m->npp;
-    return 4 * n * n + n * np + 10 * np + (size_t)m->n_mono2 + (size_t)m->n_te;
+    return 4 * n * n + n * np + 13 * np + (size_t)m->n_mono2 + (size_t)m->n_te;
 }
 
 static work_t layout(const rk_model *m, double *w)
@@ -460,6 +473,9 @@ static work_t layout(const rk_model *m, double *w)
     t.fp = t.piv + np;
     t.pp = t.fp + np;
     t.ge = t.pp + m->n_mono2;
+    t.f0 = t.ge + m->n_te;
+    t.fm = t.f0 + np;
+    t.qm = t.fm + np;
     return t;
 }
 
@@ -719,16 +735,24 @@ int rk_initial_acceleration(const rk_model *m, const double *tau, const double *
     return RK_OK;
 }
 
-/* The Newmark/Newton step of one point, thermal terms precomputed in work. */
-static int step_point(const rk_model *m, const rk_options *o, const double *F, rk_load_fn load,
-                      void *ctx, int point, double *q, double *v, double *a, double *work,
-                      rk_report *rep, char *msg, size_t len)
+/* The Newmark/Newton step of one point, thermal terms precomputed in work.
+ * ec: the energy-conserving step (rk_step_ec; beta = 1/4, gamma = 1/2 checked
+ * by the caller).  Its residual is the Newmark one with f(q_{n+1}) replaced by
+ * f_ec = 2 fbar - f(q_n) = (f(q_{n+1}) + 4 f(q_mid) - 2 f(q_n)) / 3 and the
+ * tangent by (Kt(q_{n+1}) + 2 Kt(q_mid)) / 3: with the consistent acceleration
+ * a_n (M a_n + D v_n + f(q_n) = F_n + G_n) the Newmark form
+ * M a_{n+1} + D v_{n+1} + f_ec = F + G is, term by term, twice
+ * M (v1 - v0)/dt + D (v0 + v1)/2 + fbar = (F_n + G_n + F + G)/2. */
+static int step_point(const rk_model *m, const rk_options *o, int ec, const double *F,
+                      rk_load_fn load, void *ctx, int point, double *q, double *v, double *a,
+                      double *work, rk_report *rep, char *msg, size_t len)
 {
     const int n = m->n, np = m->npp;
     const size_t n2 = (size_t)n * n;
     const work_t w = layout(m, work);
     double *KtT = w.KtT, *J = w.J, *dGq = w.dGq, *dGv = w.dGv, *f = w.f, *R = w.R, *G = w.G;
     double *dq = w.dq, *qn = w.qn, *vn = w.vn, *an = w.an;
+    double *f0 = w.f0, *fm = w.fm, *qm = w.qm;
     const double dt = o->dt, beta = o->beta, gamma = o->gamma;
     const double c0 = 1.0 / (beta * dt * dt), c1 = gamma / (beta * dt);
     const double b1 = 1.0 / (beta * dt), b2 = 1.0 / (2.0 * beta) - 1.0;
@@ -745,6 +769,14 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
         return RK_ERR_NONFINITE;
     }
     scale0 = max_abs(q, n);
+    if (ec) {
+        if (m->M_singular) {
+            set_msg(msg, len, "point %d: M is singular", point);
+            return RK_ERR_SINGULAR;
+        }
+        nonlinear_force(m, &w, q);
+        memcpy(f0, f, (size_t)n * sizeof(double));
+    }
     /* Constant-acceleration predictor. */
     for (i = 0; i < n; ++i) qn[i] = q[i] + dt * v[i] + 0.5 * dt * dt * a[i];
     for (it = 1; it <= o->max_iter; ++it) {
@@ -753,6 +785,22 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
             double dqi = qn[i] - q[i];
             an[i] = c0 * dqi - b1 * v[i] - b2 * a[i];
             vn[i] = v[i] + dt * ((1.0 - gamma) * a[i] + gamma * an[i]);
+        }
+        if (ec) {
+            /* the midpoint force (and tangent, into the first part of J) */
+            for (i = 0; i < n; ++i) qm[i] = 0.5 * (q[i] + qn[i]);
+            if (refresh) {
+                nonlinear_eval(m, &w, qm);
+                for (i = 0; i < n; ++i) {
+                    const double *Mi = m->M + (size_t)i * n, *Di = m->D + (size_t)i * n;
+                    const double *Ki = w.Klin + (size_t)i * n, *Kc = KtT + m->pos[i];
+                    double *Ji = J + (size_t)i * n;
+                    for (l = 0; l < n; ++l)
+                        Ji[l] = c0 * Mi[l] + c1 * Di[l] + Ki[l] + (2.0 / 3.0) * Kc[(size_t)l * np];
+                }
+            } else
+                nonlinear_force(m, &w, qm);
+            memcpy(fm, f, (size_t)n * sizeof(double));
         }
         if (refresh)
             nonlinear_eval(m, &w, qn);
@@ -772,7 +820,8 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
         /* R = M an + D vn + f - F - G ;  J = c0 M + c1 D + Kt - dGq - c1 dGv */
         for (i = 0; i < n; ++i) {
             const double *Mi = m->M + (size_t)i * n, *Di = m->D + (size_t)i * n;
-            double s = f[i] - (F != NULL ? F[i] : 0.0);
+            double s = (ec ? (f[i] + 4.0 * fm[i] - 2.0 * f0[i]) / 3.0 : f[i]) -
+                       (F != NULL ? F[i] : 0.0);
             for (l = 0; l < n; ++l) s += Mi[l] * an[l] + Di[l] * vn[l];
             if (load != NULL) s -= G[i];
             R[i] = s;
@@ -784,8 +833,11 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
                 const double *Mi = m->M + (size_t)i * n, *Di = m->D + (size_t)i * n;
                 const double *Ki = w.Klin + (size_t)i * n, *Kc = KtT + m->pos[i];
                 double *Ji = J + (size_t)i * n;
-                for (l = 0; l < n; ++l)
-                    Ji[l] = c0 * Mi[l] + c1 * Di[l] + Ki[l] + Kc[(size_t)l * np];
+                if (ec)
+                    for (l = 0; l < n; ++l) Ji[l] += Kc[(size_t)l * np] / 3.0;
+                else
+                    for (l = 0; l < n; ++l)
+                        Ji[l] = c0 * Mi[l] + c1 * Di[l] + Ki[l] + Kc[(size_t)l * np];
                 if (load != NULL) {
                     const double *gq = dGq + (size_t)i * n, *gv = dGv + (size_t)i * n;
                     for (l = 0; l < n; ++l) Ji[l] -= gq[l] + c1 * gv[l];
@@ -829,6 +881,40 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
                 point, o->max_iter, inc, o->tol, res);
         return RK_ERR_CONVERGENCE;
     }
+    if (ec) {
+        /* v from the kinematics q1 = q0 + dt (v0 + v1)/2; the consistent
+         * acceleration a1 = M^-1 (F + G(q1, v1) - D v1 - f(q1)), which also
+         * carries F + G into the next step */
+        for (i = 0; i < n; ++i) vn[i] = 2.0 * (qn[i] - q[i]) / dt - v[i];
+        nonlinear_force(m, &w, qn);
+        if (load != NULL) {
+            if (load(ctx, point, qn, vn, G, dGq, dGv) != 0) {
+                set_msg(msg, len, "point %d: the load callback failed", point);
+                return RK_ERR_LOAD;
+            }
+            if (!all_finite(G, n)) {
+                set_msg(msg, len, "point %d: the load callback returned non-finite values",
+                        point);
+                return RK_ERR_NONFINITE;
+            }
+        }
+        for (i = 0; i < n; ++i) {
+            const double *Di = m->D + (size_t)i * n;
+            double s = (F != NULL ? F[i] : 0.0) - f[i];
+            if (load != NULL) s += G[i];
+            for (l = 0; l < n; ++l) s -= Di[l] * vn[l];
+            an[i] = s;
+        }
+        lu_solve(n, m->Mlu, m->Mpiv, an);
+        if (!all_finite(an, n) || !all_finite(vn, n)) {
+            set_msg(msg, len, "point %d: the converged state is not finite", point);
+            return RK_ERR_CONVERGENCE;
+        }
+        memcpy(q, qn, (size_t)n * sizeof(double));
+        memcpy(v, vn, (size_t)n * sizeof(double));
+        memcpy(a, an, (size_t)n * sizeof(double));
+        return RK_OK;
+    }
     for (i = 0; i < n; ++i) {
         double dqi = qn[i] - q[i];
         double ai = c0 * dqi - b1 * v[i] - b2 * a[i];
@@ -839,9 +925,22 @@ static int step_point(const rk_model *m, const rk_options *o, const double *F, r
     return RK_OK;
 }
 
-int rk_step(const rk_model *m, const rk_options *opt, const double *tau, const double *F,
-            rk_load_fn load, void *load_ctx, double *q, double *v, double *a, double *work,
-            rk_report *report, char *msg, size_t msg_len)
+/* rk_step_ec needs the average-acceleration constants (its kinematics). */
+static int check_ec(const rk_options *o, char *msg, size_t len)
+{
+    if (o->beta != 0.25 || o->gamma != 0.5) {
+        set_msg(msg, len,
+                "options: the energy-conserving step is average acceleration only "
+                "(beta = 0.25, gamma = 0.5), got beta = %g, gamma = %g",
+                o->beta, o->gamma);
+        return RK_ERR_ARG;
+    }
+    return RK_OK;
+}
+
+static int step_single(const rk_model *m, const rk_options *opt, int ec, const double *tau,
+                       const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
+                       double *a, double *work, rk_report *report, char *msg, size_t msg_len)
 {
     int st;
     if (m == NULL || q == NULL || v == NULL || a == NULL || work == NULL ||
@@ -850,6 +949,7 @@ int rk_step(const rk_model *m, const rk_options *opt, const double *tau, const d
         return RK_ERR_ARG;
     }
     st = check_options(opt, msg, msg_len);
+    if (st == RK_OK && ec) st = check_ec(opt, msg, msg_len);
     if (st != RK_OK) return st;
     if (m->nT > 0 && !all_finite(tau, m->nT)) {
         set_msg(msg, msg_len, "rk_step: tau is not finite");
@@ -859,13 +959,27 @@ int rk_step(const rk_model *m, const rk_options *opt, const double *tau, const d
         work_t w = layout(m, work);
         thermal_terms(m, tau, w.Klin, w.fth);
     }
-    return step_point(m, opt, F, load, load_ctx, 0, q, v, a, work, report, msg, msg_len);
+    return step_point(m, opt, ec, F, load, load_ctx, 0, q, v, a, work, report, msg, msg_len);
 }
 
-int rk_step_batch(const rk_model *m, const rk_options *opt, int B, const double *tau,
-                  const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
-                  double *a, double *work, int *status, int *iterations, int *failed_point,
-                  char *msg, size_t msg_len)
+int rk_step(const rk_model *m, const rk_options *opt, const double *tau, const double *F,
+            rk_load_fn load, void *load_ctx, double *q, double *v, double *a, double *work,
+            rk_report *report, char *msg, size_t msg_len)
+{
+    return step_single(m, opt, 0, tau, F, load, load_ctx, q, v, a, work, report, msg, msg_len);
+}
+
+int rk_step_ec(const rk_model *m, const rk_options *opt, const double *tau, const double *F,
+               rk_load_fn load, void *load_ctx, double *q, double *v, double *a, double *work,
+               rk_report *report, char *msg, size_t msg_len)
+{
+    return step_single(m, opt, 1, tau, F, load, load_ctx, q, v, a, work, report, msg, msg_len);
+}
+
+static int step_batch(const rk_model *m, const rk_options *opt, int ec, int B, const double *tau,
+                      const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
+                      double *a, double *work, int *status, int *iterations, int *failed_point,
+                      char *msg, size_t msg_len)
 {
     int p, n, nT, first = RK_OK, st;
     if (m == NULL || q == NULL || v == NULL || a == NULL || work == NULL || B < 0 ||
@@ -874,6 +988,7 @@ int rk_step_batch(const rk_model *m, const rk_options *opt, int B, const double 
         return RK_ERR_ARG;
     }
     st = check_options(opt, msg, msg_len);
+    if (st == RK_OK && ec) st = check_ec(opt, msg, msg_len);
     if (st != RK_OK) return st;
     n = m->n;
     nT = m->nT;
@@ -891,7 +1006,7 @@ int rk_step_batch(const rk_model *m, const rk_options *opt, int B, const double 
                 work_t w = layout(m, work);
                 thermal_terms(m, taup, w.Klin, w.fth);
             }
-            st = step_point(m, opt, F ? F + (size_t)p * n : NULL, load, load_ctx, p,
+            st = step_point(m, opt, ec, F ? F + (size_t)p * n : NULL, load, load_ctx, p,
                             q + (size_t)p * n, v + (size_t)p * n, a + (size_t)p * n, work, &rep,
                             first == RK_OK ? msg : NULL, first == RK_OK ? msg_len : 0);
         }
@@ -903,4 +1018,22 @@ int rk_step_batch(const rk_model *m, const rk_options *opt, int B, const double 
         }
     }
     return first;
+}
+
+int rk_step_batch(const rk_model *m, const rk_options *opt, int B, const double *tau,
+                  const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
+                  double *a, double *work, int *status, int *iterations, int *failed_point,
+                  char *msg, size_t msg_len)
+{
+    return step_batch(m, opt, 0, B, tau, F, load, load_ctx, q, v, a, work, status, iterations,
+                      failed_point, msg, msg_len);
+}
+
+int rk_step_ec_batch(const rk_model *m, const rk_options *opt, int B, const double *tau,
+                     const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
+                     double *a, double *work, int *status, int *iterations, int *failed_point,
+                     char *msg, size_t msg_len)
+{
+    return step_batch(m, opt, 1, B, tau, F, load, load_ctx, q, v, a, work, status, iterations,
+                      failed_point, msg, msg_len);
 }

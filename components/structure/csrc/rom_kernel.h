@@ -132,6 +132,37 @@ int rk_step_batch(const rk_model *model, const rk_options *opt, int B, const dou
                   double *a, double *work, int *status, int *iterations, int *failed_point,
                   char *msg, size_t msg_len);
 
+/*
+ * Energy-conserving step (added within API version 1; rk_step, rk_step_batch,
+ * rk_options and rk_work_size are unchanged, so existing callers such as the
+ * FMU keep the Newmark step).  Average-acceleration kinematics with a
+ * discrete-gradient (Gonzalez) internal force:
+ *
+ *   q1 = q0 + dt (v0 + v1) / 2
+ *   M (v1 - v0) / dt + D (v0 + v1) / 2 + fbar(q0, q1) = (P0 + F + G(q1, v1)) / 2
+ *   fbar = (f(q0) + 4 f((q0 + q1) / 2) + f(q1)) / 6     (Simpson's rule)
+ *
+ * For the cubic f of a ROM derived from a potential V, fbar.(q1 - q0) =
+ * V(q1) - V(q0) exactly, so E = v.M.v/2 + V(q) changes by exactly the work of
+ * the loads and of the damping per step.  P0 = F0 + G0, the load at t, is
+ * recovered from the consistent acceleration the state carries:
+ * P0 = M a0 + D v0 + f(q0); on success a holds a1 = M^-1 (F + G - D v1 -
+ * f(q1)), consistent again.  Same arguments, state layout, Newton criterion,
+ * tangent policy (exact Jacobian c0 M + c1 D + (Kt(q1) + 2 Kt(mid)) / 3 - dG/dq
+ * - c1 dG/dv, c0 = 4/dt^2, c1 = 2/dt) and errors as rk_step / rk_step_batch;
+ * opt->beta must be 0.25 and opt->gamma 0.5 (else RK_ERR_ARG).  About 2.5 times
+ * the force evaluations of rk_step.
+ */
+int rk_step_ec(const rk_model *model, const rk_options *opt, const double *tau,
+               const double *F, rk_load_fn load, void *load_ctx,
+               double *q, double *v, double *a, double *work, rk_report *report,
+               char *msg, size_t msg_len);
+
+int rk_step_ec_batch(const rk_model *model, const rk_options *opt, int B, const double *tau,
+                     const double *F, rk_load_fn load, void *load_ctx, double *q, double *v,
+                     double *a, double *work, int *status, int *iterations, int *failed_point,
+                     char *msg, size_t msg_len);
+
 #ifdef __cplusplus
 }
 #endif

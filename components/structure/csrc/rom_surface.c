@@ -1,7 +1,8 @@
 /*
  * Surface side of the structural component, beside the ROM kernel:
  * the modal load of the nodal pressure and the kinematics on the surface
- * nodes, fused with rk_step so that a component step is one call.
+ * nodes, fused with rk_step (rs_step) or rk_step_ec (rs_step_ec) so that a
+ * component step is one call.
  *
  * Not part of the rom_kernel.h API (the FMU does not use it): the Python
  * binding (components/structure/kernel.py) compiles it into the same library.
@@ -106,6 +107,19 @@ int rs_step(const rk_model *model, const rk_options *opt, const double *tau, dou
 {
     rs_load(n, N, negT, Fpc, p, F);
     int st = rk_step(model, opt, tau, F, load, load_ctx, q, v, a, work, report, msg, msg_len);
+    if (st == 0) rs_outputs(n, N, phi, phix, q, v, out);
+    return st;
+}
+
+/* rs_step with the energy-conserving step rk_step_ec. */
+int rs_step_ec(const rk_model *model, const rk_options *opt, const double *tau, double *F,
+               rk_load_fn load, void *load_ctx, double *q, double *v, double *a, double *work,
+               rk_report *report, char *msg, size_t msg_len, int n, int N, const double *negT,
+               const double *Fpc, const double *p, const double *phi, const double *phix,
+               double *out)
+{
+    rs_load(n, N, negT, Fpc, p, F);
+    int st = rk_step_ec(model, opt, tau, F, load, load_ctx, q, v, a, work, report, msg, msg_len);
     if (st == 0) rs_outputs(n, N, phi, phix, q, v, out);
     return st;
 }
