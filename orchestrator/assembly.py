@@ -152,11 +152,20 @@ def make_component(case: Case, role: str, *, rom: Any = None) -> Component:
         if placement.fmu is not None:
             from components.structure.fmu.component import FmuStructureComponent
 
+            if case.structure.integrator != "newmark":
+                raise SetupError(
+                    "structure.integrator",
+                    "the structural FMU integrates with Newmark only; "
+                    f"{case.structure.integrator!r} needs the in-process structure",
+                )
+
             return FmuStructureComponent(placement.fmu)
         from components.structure.component import StructureComponent
 
         return StructureComponent(
-            rom if rom is not None else make_rom(case), kernel=_kernel(case.structure.kernel)
+            rom if rom is not None else make_rom(case),
+            kernel=_kernel(case.structure.kernel),
+            integrator=case.structure.integrator,
         )
     if role == "fluid":
         from components.fluid.component import FluidComponent
@@ -262,7 +271,7 @@ def _scheme(
             aitken=s.aitken,
             omega0=s.omega0,
         )
-    from components.structure.newmark import NewmarkNewton
+    from components.structure.newmark import EnergyNewmark, NewmarkNewton
 
     model = make_fluid_model(case)
     model.bind(rom.nodes)
@@ -272,7 +281,8 @@ def _scheme(
     # the static load -T dp only (the motion terms enter with the first step):
     # NewmarkNewton adds load(q0, v0) to F0, so take it out again.
     F0 = -rom.T @ setup["static_load"] - load(q0, v0)[0]
-    integ = NewmarkNewton(
+    cls = EnergyNewmark if case.structure.integrator == "energy" else NewmarkNewton
+    integ = cls(
         rom,
         rom.tau(case.load.delta_T),
         dt=case.time.dt,

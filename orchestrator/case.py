@@ -17,7 +17,7 @@ Sections (all optional except where noted; defaults are the RC-19 setup)::
                   alpha (1/K), edges ("clamped" | "simply_supported"), nx, ny
     [rom]         source ("build" | "file"), path, n_modes, alpha_d (1/s),
                   beta_d (s), calibration_f1 (Hz, optional)
-    [structure]   kernel ("auto" | "fast" | "reference")
+    [structure]   kernel ("auto" | "fast" | "reference"), integrator ("newmark" | "energy")
     [fluid]       model (registry name or "package.module:Class"), options = {...}
     [load]        delta_T (K), and p_c (Pa) or delta_p_mean (Pa)
     [initial]     procedure ("static_released" | "static_loaded"),
@@ -147,6 +147,11 @@ class StructureSpec(_Section):
         "auto",
         description="Newmark/Newton kernel: the C kernel ('fast', compiled on first use), "
         "the numpy reference, or 'auto' (fast when a C compiler is available)",
+    )
+    integrator: Literal["newmark", "energy"] = Field(
+        "newmark",
+        description="time integration: Newmark-beta average acceleration, or 'energy', the "
+        "energy-conserving discrete-gradient variant (exact energy balance, about 2.5x the cost)",
     )
 
 

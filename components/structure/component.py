@@ -8,6 +8,9 @@ optionally, the cavity pressure ``p_c`` (Pa, shape (1,)); the modal load is
 kernel (``kernel="fast"``, :class:`~components.structure.kernel.FastNewmark`)
 or the numpy reference (``kernel="reference"``,
 :class:`~components.structure.newmark.NewmarkNewton`), which agree to round-off.
+``integrator="energy"`` selects the energy-conserving average-acceleration
+scheme instead (:class:`~components.structure.newmark.EnergyNewmark`,
+:class:`~components.structure.kernel.FastEnergyNewmark`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,13 @@ import numpy as np
 
 from components.contract import Description, Fields, FieldSpec, State
 from components.errors import NonFiniteError, SetupError, SimulationError
-from components.structure.newmark import DEFAULT_DT, DEFAULT_MAX_ITER, DEFAULT_TOL, NewmarkBase
+from components.structure.newmark import (
+    DEFAULT_DT,
+    DEFAULT_MAX_ITER,
+    DEFAULT_TOL,
+    SCHEMES,
+    NewmarkBase,
+)
 from components.structure.rom import Rom
 
 KERNELS = ("fast", "reference")
@@ -55,6 +64,12 @@ class StructureComponent:
         Default mean temperature differential, K (``initialize`` may override).
     kernel : {"fast", "reference"}
         The C kernel or the numpy reference integrator.
+    integrator : {"newmark", "energy"}
+        Newmark-beta (the default), or the energy-conserving scheme:
+        average-acceleration kinematics with a discrete-gradient internal
+        force, which conserves the energy of the undamped, unloaded ROM to the
+        Newton tolerance (about 2.5x the cost; ``beta``/``gamma`` must stay
+        1/4, 1/2). See ``docs/structure-integrator.md``.
     tol : float
         Relative Newton increment tolerance (see :mod:`components.structure.newmark`).
     max_iter : int
@@ -71,6 +86,7 @@ class StructureComponent:
         *,
         delta_T: float = 0.0,
         kernel: str = "fast",
+        integrator: str = "newmark",
         tol: float = DEFAULT_TOL,
         max_iter: int = DEFAULT_MAX_ITER,
         beta: float = 0.25,
@@ -79,9 +95,20 @@ class StructureComponent:
     ) -> None:
         if kernel not in KERNELS:
             raise SetupError("structure.kernel", f"unknown kernel {kernel!r}; allowed: {KERNELS}")
+        if integrator not in SCHEMES:
+            raise SetupError(
+                "structure.integrator", f"unknown integrator {integrator!r}; allowed: {SCHEMES}"
+            )
+        if integrator == "energy" and (beta != 0.25 or gamma != 0.5):
+            raise SetupError(
+                "structure.integrator",
+                "the energy-conserving scheme is average acceleration only "
+                f"(beta = 0.25, gamma = 0.5), got beta={beta}, gamma={gamma}",
+            )
         self.rom = rom
         self.name = name
         self.kernel = kernel
+        self.integrator = integrator
         self.delta_T = float(delta_T)
         self._opts = dict(tol=tol, max_iter=max_iter, beta=beta, gamma=gamma)
         self.n = rom.n_modes
@@ -120,6 +147,7 @@ class StructureComponent:
                 "n_modes": n,
                 "n_nodes": N,
                 "kernel": self.kernel,
+                "integrator": self.integrator,
                 "mode_labels": tuple(self.rom.mode_labels),
                 "length": self.rom.length,
                 "width": self.rom.width,
@@ -241,7 +269,7 @@ class StructureComponent:
         outputs are the members' outputs stacked, (B, ...). Each member's result
         is bit for bit its own :meth:`step` (same load, kernel and output
         arithmetic, one batched kernel call). Members that do not share the ROM,
-        the fast kernel and the Newmark settings are stepped one by one. A step
+        the fast kernel, the integrator and its settings are stepped one by one. A step
         is all or nothing: on failure no member advances.
         """
         first = members[0]
@@ -250,6 +278,7 @@ class StructureComponent:
             and m._surface is not None
             and m.rom is first.rom
             and m._opts == first._opts
+            and m.integrator == first.integrator
             and m._integ.dt == first._integ.dt
             for m in members
         ):
@@ -286,13 +315,14 @@ class StructureComponent:
     # -- internals -----------------------------------------------------------
 
     def _integrator_class(self) -> type[NewmarkBase]:
+        energy = self.integrator == "energy"
         if self.kernel == "fast":
-            from components.structure.kernel import FastNewmark
+            from components.structure.kernel import FastEnergyNewmark, FastNewmark
 
-            return FastNewmark
-        from components.structure.newmark import NewmarkNewton
+            return FastEnergyNewmark if energy else FastNewmark
+        from components.structure.newmark import EnergyNewmark, NewmarkNewton
 
-        return NewmarkNewton
+        return EnergyNewmark if energy else NewmarkNewton
 
     def _require(self) -> NewmarkBase:
         if self._integ is None:
