@@ -1,0 +1,209 @@
+"""Transport settings of a case are checked when the case is read: endpoint
+syntax, colliding listen endpoints, TLS against the endpoints' protocol,
+certificate and ACL files, transport keys on an in-process component, and
+timeouts. Each mistake is a SetupError naming the key; the CLI exits with
+code 2 and writes nothing."""
+
+from __future__ import annotations
+
+import pytest
+
+from components.errors import SetupError
+from orchestrator.case import parse_case
+from orchestrator.cli import EXIT_SETUP, main
+
+TLS = 'tls = { root_ca = "ca.pem", certificate = "c.pem", private_key = "k.pem" }\n'
+
+
+def _two(structure: str, fluid: str = 'endpoints = ["tcp/127.0.0.1:7452"]\n') -> str:
+    return (
+        f'[components.structure]\nwhere = "remote"\n{structure}'
+        f'[components.fluid]\nwhere = "remote"\n{fluid}'
+    )
+
+
+@pytest.fixture
+def pki(tmp_path):
+    """Files the TLS tables name (their contents are checked by zenoh, later)."""
+    for name in ("ca.pem", "c.pem", "k.pem", "acl.json5"):
+        (tmp_path / name).write_text("x")
+    return tmp_path
+
+
+BAD = [
+    # endpoint syntax
+    (
+        'endpoints = ["127.0.0.1:7451"]\n',
+        "components.structure.endpoints",
+        "<protocol>/<host>:<port>",
+    ),
+    ('endpoints = ["udp/127.0.0.1:7451"]\n', "components.structure.endpoints", "tcp or tls"),
+    ('endpoints = ["tcp/127.0.0.1"]\n', "components.structure.endpoints", "no <host>:<port>"),
+    ('endpoints = ["tcp/:7451"]\n', "components.structure.endpoints", "no <host>:<port>"),
+    ('endpoints = ["tcp/127.0.0.1:99999"]\n', "components.structure.endpoints", "1-65535"),
+    ('endpoints = ["tcp/127.0.0.1:http"]\n', "components.structure.endpoints", "1-65535"),
+    ('endpoints = ["tcp/::1:7451"]\n', "components.structure.endpoints", "in brackets"),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nconnect = ["tcp/h"]\n',
+        "components.structure.connect",
+        "no <host>:<port>",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nrouter = "tcp/router"\n',
+        "components.structure.router",
+        "no <host>:<port>",
+    ),
+    ('endpoints = "tcp/127.0.0.1:7451"\n', "components.structure.endpoints", "valid tuple"),
+    # collisions
+    (
+        'endpoints = ["tcp/127.0.0.1:7451", "tcp/127.0.0.1:7451"]\n',
+        "components.structure.endpoints",
+        "twice",
+    ),
+    ('endpoints = ["tcp/127.0.0.1:7452"]\n', "components.fluid.endpoints", "collides"),
+    ('endpoints = ["tcp/localhost:7452"]\n', "components.fluid.endpoints", "collides"),
+    ('endpoints = ["tcp/0.0.0.0:7452"]\n', "components.fluid.endpoints", "collides"),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nrouter = "tcp/127.0.0.1:7451"\n',
+        "components.structure.router",
+        "own listen endpoints",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nrouter = "tcp/127.0.0.1:7452"\n',
+        "components.structure.router",
+        "the fluid's own listen endpoint",
+    ),
+    # TLS against the protocol, files, pairs
+    ('endpoints = ["tls/127.0.0.1:7451"]\n', "components.structure.endpoints", "no tls table"),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nrouter = "tls/r:7447"\n',
+        "components.structure.router",
+        "no tls table",
+    ),
+    (
+        f'endpoints = ["tcp/127.0.0.1:7451"]\n{TLS}',
+        "components.structure.endpoints",
+        "write it as tls/127.0.0.1:7451",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "none.pem" }\n',
+        "components.structure.tls.root_ca",
+        "file not found",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\n'
+        'tls = { root_ca = "ca.pem", certificate = "none.pem", private_key = "k.pem" }\n',
+        "components.structure.tls.certificate",
+        "file not found",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "ca.pem", certificate = "c.pem" }\n',
+        "components.structure.tls.private_key",
+        "go together",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "ca.pem", mutual = true }\n',
+        "components.structure.tls.mutual",
+        "needs certificate and private_key",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "ca.pem", mutual = "yes" }\n',
+        "components.structure.tls.mutual",
+        "valid boolean",
+    ),
+    (
+        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "ca.pem", verify = false }\n',
+        "components.structure.tls.verify",
+        "allowed keys: root_ca, certificate, private_key, mutual, verify_name_on_connect",
+    ),
+    (f'endpoints = ["tls/127.0.0.1:7451"]\n{TLS}', "components.fluid.tls", "is required"),
+    # ACL file, timeouts
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\naccess_control = "none.json5"\n',
+        "components.structure.access_control",
+        "file not found",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\ntimeout_s = 0.0\n',
+        "components.structure.timeout_s",
+        "greater than 0",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\ntimeout_s = -1.0\n',
+        "components.structure.timeout_s",
+        "greater than 0",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\ntimeout_s = nan\n',
+        "components.structure.timeout_s",
+        "finite number",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nlease_s = 0.0\n',
+        "components.structure.lease_s",
+        "greater than 0",
+    ),
+    (
+        'endpoints = ["tcp/127.0.0.1:7451"]\nlease_s = inf\n',
+        "components.structure.lease_s",
+        "finite number",
+    ),
+]
+
+
+@pytest.mark.parametrize("structure, field, words", BAD)
+def test_bad_transport_settings_name_the_key(pki, structure, field, words) -> None:
+    with pytest.raises(SetupError) as info:
+        parse_case(_two(structure), pki)
+    assert info.value.field == field, info.value
+    assert words in info.value.message, info.value
+
+
+@pytest.mark.parametrize(
+    "where, key, value",
+    [
+        ("local", "router", '"tcp/127.0.0.1:7447"'),
+        ("local", "endpoints", '["tcp/127.0.0.1:7451"]'),
+        ("local", "connect", '["tcp/127.0.0.1:7451"]'),
+        ("local", "access_control", '"acl.json5"'),
+        ("local", "tls", '{ root_ca = "ca.pem" }'),
+    ],
+)
+def test_transport_keys_need_a_component_process(pki, where, key, value) -> None:
+    with pytest.raises(SetupError) as info:
+        parse_case(f'[components.fluid]\nwhere = "{where}"\n{key} = {value}\n', pki)
+    assert info.value.field == f"components.fluid.{key}"
+    assert "needs where = 'spawn' or 'remote'" in info.value.message
+
+
+def test_valid_transport_settings(pki) -> None:
+    # the same port on two hosts, a router elsewhere, TLS on both with relative paths
+    tls = TLS.replace("}", ", mutual = true, verify_name_on_connect = false }")
+    case = parse_case(
+        _two(
+            f'endpoints = ["tls/10.0.0.2:7451"]\nrouter = "tls/10.0.0.9:7447"\n{tls}',
+            f'endpoints = ["tls/10.0.0.3:7451?so_rcvbuf=65536"]\n{tls}',
+        ),
+        pki,
+    )
+    t = case.components.fluid.tls
+    assert t.root_ca == str(pki / "ca.pem") and t.mutual and not t.verify_name_on_connect
+    # router only (no endpoints of its own), IPv6 in brackets, and spawn with no endpoints
+    parse_case(_two('router = "tcp/[::1]:7447"\n', 'router = "tcp/[::1]:7447"\n'), pki)
+    parse_case('[components.structure]\nwhere = "spawn"\n[components.fluid]\nwhere = "spawn"\n')
+
+
+def test_cli_exits_2_and_writes_nothing(pki, capsys) -> None:
+    out = pki / "out"
+    for structure in (
+        'endpoints = ["tcp/127.0.0.1:7452"]\n',
+        'endpoints = ["tls/127.0.0.1:7451"]\n',
+        'endpoints = ["tcp/127.0.0.1:7451"]\nlease_s = 0.0\n',
+    ):
+        case_file = pki / "bad.toml"
+        case_file.write_text(f'[output]\ndirectory = "{out}"\n' + _two(structure))
+        for argv in (["run", str(case_file)], ["serve", "structure", str(case_file)]):
+            assert main(argv) == EXIT_SETUP
+            err = capsys.readouterr().err
+            assert "error: components." in err and "Traceback" not in err
+        assert not out.exists()
