@@ -170,7 +170,8 @@ def test_energy_nonlinear_undamped_bounded_second_order():
     tested: the relative error stays below 1e-4 at dt = 1e-5 (measured
     2.7e-5 at this strong nonlinearity), quarters when dt halves (order
     2 +- 0.3), and does not grow over the run (second half no worse than 1.5x
-    the first)."""
+    the first). The issue's 1e-8 over 1e4 steps for the nonlinear ROM is the
+    energy-conserving scheme's (tests/test_structure_energy.py)."""
     rom = synthetic_rom(15, cubic=1.0, alpha_d=0.0, beta_d=0.0, seed=3)
     force = ModalForce(rom, rom.tau(0.0))
     q0 = np.zeros(15)
