@@ -38,7 +38,7 @@ ACL = """{
       key_exprs: ["panelcosim/acl-run/**"],
     },
   ],
-  subjects: [{ id: "members", cert_common_names: ["member"] }],
+  subjects: [{ id: "members", cert_common_names: ["structure", "fluid"] }],
   policies: [{ rules: ["the run's keys"], subjects: ["members"] }],
 }
 """
@@ -47,7 +47,7 @@ ACL = """{
 def _write_pki(d, ca) -> None:
     d.mkdir()
     ca.cert_pem.write_to_path(str(d / "ca.pem"))
-    for name in ("member", "intruder"):
+    for name in ("structure", "fluid", "intruder"):
         leaf = ca.issue_cert("127.0.0.1", "localhost", common_name=name)
         leaf.cert_chain_pems[0].write_to_path(str(d / f"{name}.pem"))
         leaf.private_key_pem.write_to_path(str(d / f"{name}.key"))
@@ -72,15 +72,18 @@ def test_access_control_keeps_an_intruder_with_a_valid_certificate_out(
     _write_pki(tmp_path / "pki", trustme.CA())
     (tmp_path / "acl.json5").write_text(ACL)
     s_ep, f_ep = (f"tls/127.0.0.1:{free_tcp_port()}" for _ in range(2))
-    table = (
-        'tls = { root_ca = "pki/ca.pem", certificate = "pki/member.pem", '
-        'private_key = "pki/member.key", mutual = true }\n'
-        + ('access_control = "acl.json5"\n' if with_acl else "")
-    )
+
+    def table(name: str) -> str:
+        return (
+            f'tls = {{ root_ca = "pki/ca.pem", certificate = "pki/{name}.pem", '
+            f'private_key = "pki/{name}.key", mutual = true }}\n'
+            + ('access_control = "acl.json5"\n' if with_acl else "")
+        )
+
     placement = (
         f'[transport]\nrun_id = "{RUN_ID}"\n'
-        f'[components.structure]\nwhere = "remote"\nendpoints = ["{s_ep}"]\n{table}'
-        f'[components.fluid]\nwhere = "remote"\nendpoints = ["{f_ep}"]\n{table}'
+        f'[components.structure]\nwhere = "remote"\nendpoints = ["{s_ep}"]\n{table("structure")}'
+        f'[components.fluid]\nwhere = "remote"\nendpoints = ["{f_ep}"]\n{table("fluid")}'
     )
     case = _case(tmp_path, rom_file, "guarded", placement=placement)
     case_file = tmp_path / "guarded.toml"

@@ -6,11 +6,15 @@ code 2 and writes nothing."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
 
 from components.errors import SetupError
 from orchestrator.case import parse_case
 from orchestrator.cli import EXIT_SETUP, main
+from orchestrator.transport.session import SessionSettings, build_config
 
 TLS = 'tls = { root_ca = "ca.pem", certificate = "c.pem", private_key = "k.pem" }\n'
 
@@ -207,3 +211,43 @@ def test_cli_exits_2_and_writes_nothing(pki, capsys) -> None:
             err = capsys.readouterr().err
             assert "error: components." in err and "Traceback" not in err
         assert not out.exists()
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "distributed.md"
+
+
+def _blocks(lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", DOCS.read_text(), flags=re.S)
+
+
+def test_documented_configs_validate(tmp_path) -> None:
+    """Every TOML example of docs/distributed.md is a valid case (with the files it names)."""
+    blocks = _blocks("toml")
+    assert len(blocks) >= 7
+    for block in blocks:
+        for rel in re.findall(r'"(pki/[^"]+|acl\.json5)"', block):
+            (tmp_path / rel).parent.mkdir(exist_ok=True)
+            (tmp_path / rel).write_text("x")
+        parse_case(block, tmp_path)
+
+
+def test_documented_acls_are_the_tested_ones(tmp_path) -> None:
+    """The ACLs of docs/distributed.md are those the tests run (up to the run id)."""
+    from tests.test_transport_acl import ACL as BY_CERTIFICATE
+    from tests.test_transport_acl import RUN_ID
+    from tests.test_transport_security import ACL as BY_INTERFACE
+
+    by_interface, by_certificate = _blocks("json5")
+    assert by_interface.replace("rc19-cluster", "secure-run") == BY_INTERFACE
+    assert by_certificate.replace("rc19-cluster", RUN_ID) == BY_CERTIFICATE
+    for block in (by_interface, by_certificate):
+        (tmp_path / "acl.json5").write_text(block)
+        build_config(SessionSettings(access_control=str(tmp_path / "acl.json5")))
+
+
+def documented(*words: str) -> str:
+    """The one TOML example of docs/distributed.md containing all ``words``
+    (the transport tests run those examples, on loopback)."""
+    found = [b for b in _blocks("toml") if all(w in b for w in words)]
+    assert len(found) == 1, (words, len(found))
+    return found[0]

@@ -20,17 +20,19 @@ from orchestrator.recorder import read_results
 from orchestrator.transport.distributed import component_settings, run_distributed
 from orchestrator.transport.router import router_settings, router_settings_of_case
 from orchestrator.transport.session import build_config, effective_mode
+from tests.test_transport_config import documented
 from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
 from tests.transport_procs import ROOT, endpoint, stop
 
 CLI = [sys.executable, "-m", "orchestrator.cli"]
 
 
-def _router_only(router: str, timeout_s: float = 30.0) -> str:
-    table = f'where = "remote"\nrouter = "{router}"\ntimeout_s = {timeout_s}\n'
+def _router_only(router: str) -> str:
+    """The router example of docs/distributed.md, with the router on loopback."""
     return (
-        '[transport]\nrun_id = "via-router"\n'
-        f"[components.structure]\n{table}[components.fluid]\n{table}"
+        documented('router = "tcp/router.example.org:7447"')
+        .replace("tcp/router.example.org:7447", router)
+        .replace("timeout_s = 120.0", "timeout_s = 30.0")
     )
 
 

@@ -15,6 +15,7 @@ from orchestrator.cli import EXIT_COMPONENT, main
 from orchestrator.recorder import read_results
 from orchestrator.transport.distributed import run_distributed
 from orchestrator.transport.session import SessionSettings, TlsSettings, open_session
+from tests.test_transport_config import documented
 from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
 from tests.transport_procs import serve_children, start_serve, stop
 
@@ -76,14 +77,11 @@ def test_mutual_tls_run_on_ip_endpoints_equals_in_process(
 ) -> None:
     _pki(tmp_path / "pki", "member", trustme.CA(), "127.0.0.1", "localhost")
     # paths relative to the case file; verify_name_on_connect stays on (the IP SAN)
-    tls = (
-        'tls = { root_ca = "pki/ca.pem", certificate = "pki/member.pem", '
-        'private_key = "pki/member.key", mutual = true }\n'
-    )
+    # the mutual-TLS example of docs/distributed.md, on free ports
     placement = (
-        '[transport]\nrun_id = "mtls-run"\n'
-        f'[components.structure]\nwhere = "spawn"\nendpoints = ["tls/127.0.0.1:{_port()}"]\n{tls}'
-        f'[components.fluid]\nwhere = "spawn"\nendpoints = ["tls/127.0.0.1:{_port()}"]\n{tls}'
+        documented('where = "spawn"', "mutual = true")
+        .replace("127.0.0.1:7451", f"127.0.0.1:{_port()}")
+        .replace("127.0.0.1:7452", f"127.0.0.1:{_port()}")
     )
     case = _case(tmp_path, rom_file, "mtls", placement=placement)
     assert case.components.fluid.tls.root_ca == str(tmp_path / "pki" / "ca.pem")
