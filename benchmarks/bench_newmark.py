@@ -9,6 +9,9 @@ Prints, for the RC-19 ROM (built here; ``--synthetic`` uses a synthetic
 * us per step: reference (``NewmarkNewton``) and fast (``FastNewmark``), and
   their ratio; the in-process structural component step (fast kernel);
 * us per point-step for a batch of B points (``BatchNewmark``, one C call);
+* the same for the energy-conserving scheme (``EnergyNewmark``,
+  ``FastEnergyNewmark``, ``BatchNewmark(scheme="energy")``, the component with
+  ``integrator="energy"``) and its cost ratio to Newmark, on the same state;
 * the flop count of a step (as the kernel performs it: blocked packed K3) and
   the fraction of this machine's matrix-multiply rate (np.dot on 2000 x 2000
   matrices, measured in the same run) that the kernel reaches.
@@ -33,8 +36,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from components.structure.component import StructureComponent
-from components.structure.kernel import BatchNewmark, FastNewmark, library_path
-from components.structure.newmark import NewmarkNewton
+from components.structure.kernel import (
+    BatchNewmark,
+    FastEnergyNewmark,
+    FastNewmark,
+    library_path,
+)
+from components.structure.newmark import EnergyNewmark, NewmarkNewton
 from components.structure.rom import Rom
 from components.structure.synthetic import synthetic_rom
 
@@ -108,10 +116,21 @@ def kernel_flops(rom: Rom) -> dict[str, float]:
         + (full + finish + residual + assemble + lu + solve)
         + (force + finish + residual + solve)
     )
+    # energy scheme: f(q_n); per iteration the midpoint and the end point
+    # (full, then force-only); f(q_n+1) and the M solve of the acceleration
+    midpoint = 3 * n
+    step_energy = (
+        thermal
+        + (force + finish)
+        + (2 * (full + finish) + midpoint + residual + 2 * assemble + lu + solve)
+        + (2 * (force + finish) + midpoint + residual + solve)
+        + (force + finish + 2 * n * n + solve)
+    )
     return {
         "full_eval": full + finish,
         "force_eval": force + finish,
         "step_typical": step,
+        "step_energy_typical": step_energy,
         "blocks": sorted(int(np.sum(label == b)) for b in np.unique(label)),
     }
 
@@ -187,36 +206,53 @@ def main(argv: list[str] | None = None) -> int:
         iters.append(fast.last_iterations)
         amp = max(amp, np.abs(rom.phi @ fast.q).max() / rom.thickness)
 
-    comp = StructureComponent(rom)
-    comp.initialize({"delta_T": 13.6, "p_c": 51.1e3, "q0": q0})
+    # the energy scheme from the same (consistent) state
+    eref = EnergyNewmark(rom, tau, q0=q0, F0=F[0])
+    efast = FastEnergyNewmark(rom, tau, q0=q0, F0=F[0])
+    eref.set_state(ref.get_state())
+    efast.set_state(ref.get_state())
+    eref_best, eref_med = per_step(eref, F, PERIOD, 3)
+    efast_best, efast_med = per_step(efast, F, args.steps, 5)
+    e_iters = []
+    for k in range(PERIOD):
+        efast.step(F[k])
+        e_iters.append(efast.last_iterations)
+
     inputs = [{"p": np.ascontiguousarray(51.1e3 - P[k])} for k in range(PERIOD)]
-    for k in range(2 * PERIOD):
-        comp.step(k * 1e-5, 1e-5, inputs[k % PERIOD])
-    comp_times = []
-    for _ in range(5):
-        t = time.perf_counter()
-        for k in range(args.steps // 2):
+    comp_times = {}
+    for integrator in ("newmark", "energy"):
+        comp = StructureComponent(rom, integrator=integrator)
+        comp.initialize({"delta_T": 13.6, "p_c": 51.1e3, "q0": q0})
+        for k in range(2 * PERIOD):
             comp.step(k * 1e-5, 1e-5, inputs[k % PERIOD])
-        comp_times.append((time.perf_counter() - t) / (args.steps // 2) * 1e6)
+        times = []
+        for _ in range(5):
+            t = time.perf_counter()
+            for k in range(args.steps // 2):
+                comp.step(k * 1e-5, 1e-5, inputs[k % PERIOD])
+            times.append((time.perf_counter() - t) / (args.steps // 2) * 1e6)
+        comp_times[integrator] = times
 
     B = args.batch
     dTs = np.linspace(0.0, 20.0, B)
     taus = np.stack([rom.tau(d) for d in dTs])
     scale = np.linspace(0.5, 1.5, B)[:, None]
-    batch = BatchNewmark(rom, taus, q0=scale * q0, F0=np.tile(F[0], (B, 1)))
     nb = max(20, 40000 // B)
     FB = [np.tile(F[k % PERIOD], (B, 1)) for k in range(nb)]
-    for k in range(nb):
-        batch.step(FB[k])
-    bt = [_timed(lambda: [batch.step(f) for f in FB]) / (nb * B) for _ in range(5)]
-    batch_best = min(bt) * 1e6
-    batch_iters = np.bincount(batch.iterations, minlength=4)[1:].tolist()
+    batch_best, batch_iters = {}, {}
+    for scheme in ("newmark", "energy"):
+        batch = BatchNewmark(rom, taus, q0=scale * q0, F0=np.tile(F[0], (B, 1)), scheme=scheme)
+        for k in range(nb):
+            batch.step(FB[k])
+        bt = [_timed(lambda b=batch: [b.step(f) for f in FB]) / (nb * B) for _ in range(5)]
+        batch_best[scheme] = min(bt) * 1e6
+        batch_iters[scheme] = np.bincount(batch.iterations, minlength=4)[1:].tolist()
 
     flops = kernel_flops(rom)
     rate = matmul_rate()
     cores = os.cpu_count() or 1
     kernel_rate = flops["step_typical"] / (fast_best * 1e-6)
-    batch_rate = flops["step_typical"] / (batch_best * 1e-6)
+    batch_rate = flops["step_typical"] / (batch_best["newmark"] * 1e-6)
     res = {
         "rom": label,
         "n_modes": n,
@@ -226,11 +262,33 @@ def main(argv: list[str] | None = None) -> int:
         "speedup_fast_over_reference": ref_best / fast_best,
         "newton_iterations_mean": float(np.mean(iters)),
         "amplitude_w_over_h": amp,
-        "component_us_per_step": {"best": min(comp_times), "median": float(np.median(comp_times))},
+        "component_us_per_step": {
+            "best": min(comp_times["newmark"]),
+            "median": float(np.median(comp_times["newmark"])),
+        },
         "batch_points": B,
-        "batch_us_per_point_step": batch_best,
-        "batch_newton_iterations_histogram_1_2_3": batch_iters[:3],
-        "batch_speedup_over_single": fast_best / batch_best,
+        "batch_us_per_point_step": batch_best["newmark"],
+        "batch_newton_iterations_histogram_1_2_3": batch_iters["newmark"][:3],
+        "batch_speedup_over_single": fast_best / batch_best["newmark"],
+        "energy": {
+            "reference_us_per_step": {"best": eref_best, "median": eref_med},
+            "fast_us_per_step": {"best": efast_best, "median": efast_med},
+            "newton_iterations_mean": float(np.mean(e_iters)),
+            "component_us_per_step": {
+                "best": min(comp_times["energy"]),
+                "median": float(np.median(comp_times["energy"])),
+            },
+            "batch_us_per_point_step": batch_best["energy"],
+            "batch_newton_iterations_histogram_1_2_3": batch_iters["energy"][:3],
+            "flops_per_step_typical": flops["step_energy_typical"],
+            "ratio_to_newmark": {
+                "reference": eref_best / ref_best,
+                "fast": efast_best / fast_best,
+                "component": min(comp_times["energy"]) / min(comp_times["newmark"]),
+                "batch": batch_best["energy"] / batch_best["newmark"],
+                "flops": flops["step_energy_typical"] / flops["step_typical"],
+            },
+        },
         "flops_full_eval": flops["full_eval"],
         "flops_force_eval": flops["force_eval"],
         "flops_per_step_typical": flops["step_typical"],
@@ -258,15 +316,34 @@ def main(argv: list[str] | None = None) -> int:
         f"  Newton iterations per step: {res['newton_iterations_mean']:.2f}; "
         f"max |w|/h over a period: {amp:.2f}"
     )
+    cn = min(comp_times["newmark"])
     print(
-        f"component step      {min(comp_times):9.2f} us (median {np.median(comp_times):.2f}), "
+        f"component step      {cn:9.2f} us (median {np.median(comp_times['newmark']):.2f}), "
         "incl. T @ (p_c - p) and w, dw/dx, dw/dt on 861 nodes"
     )
+    bn = batch_best["newmark"]
     print(
-        f"batch of {B:5d}      {batch_best:9.2f} us/point-step   "
-        f"x{fast_best / batch_best:.2f} vs single   target <= 8"
+        f"batch of {B:5d}      {bn:9.2f} us/point-step   "
+        f"x{fast_best / bn:.2f} vs single   target <= 8"
     )
-    print(f"  points taking 1, 2, 3 Newton iterations (last step): {batch_iters[:3]}")
+    print(f"  points taking 1, 2, 3 Newton iterations (last step): {batch_iters['newmark'][:3]}")
+    e = res["energy"]
+    r = e["ratio_to_newmark"]
+    print("energy-conserving scheme (same state, same loads), ratio to Newmark:")
+    print(
+        f"  reference (numpy) {eref_best:9.1f} us/step (median {eref_med:.1f})   "
+        f"x{r['reference']:.2f}"
+    )
+    print(
+        f"  fast (C kernel)   {efast_best:9.2f} us/step (median {efast_med:.2f})   "
+        f"x{r['fast']:.2f}; Newton iterations per step {e['newton_iterations_mean']:.2f}"
+    )
+    print(f"  component step    {min(comp_times['energy']):9.2f} us   x{r['component']:.2f}")
+    print(
+        f"  batch of {B:5d}    {batch_best['energy']:9.2f} us/point-step   x{r['batch']:.2f}; "
+        f"iterations 1, 2, 3: {batch_iters['energy'][:3]}"
+    )
+    print(f"  flops per typical step {flops['step_energy_typical']:.0f}   x{r['flops']:.2f}")
     print(
         f"flops: full eval {flops['full_eval']:.0f}, force-only eval {flops['force_eval']:.0f}, "
         f"typical step (1 full + 1 terminal iteration) {flops['step_typical']:.0f}"
