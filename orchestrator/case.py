@@ -29,7 +29,9 @@ Sections (all optional except where noted; defaults are the RC-19 setup)::
                   max_iterations, aitken, omega0
     [components.structure], [components.fluid]
                   where ("local" | "spawn" | "remote" | "fmu"), fmu, endpoints,
-                  connect, router, tls, access_control, timeout_s, lease_s
+                  connect, router ("tcp/<host>:<port>" | "tls/<host>:<port>"),
+                  tls = {root_ca, certificate, private_key, mutual,
+                  verify_name_on_connect}, access_control, timeout_s, lease_s
     [transport]   run_id
 """
 
