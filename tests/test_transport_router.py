@@ -14,14 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from components.errors import SetupError
+from components.errors import ComponentDiedError, SetupError
 from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
 from orchestrator.transport.distributed import component_settings, run_distributed
 from orchestrator.transport.router import router_settings, router_settings_of_case
 from orchestrator.transport.session import build_config, effective_mode
 from tests.test_transport_config import documented
-from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
+from tests.test_transport_run import (  # noqa: F401 - fixtures
+    _assert_same,
+    _case,
+    _run_in_thread,
+    reference,
+    rom_file,
+)
 from tests.transport_procs import ROOT, endpoint, stop
 
 CLI = [sys.executable, "-m", "orchestrator.cli"]
@@ -81,28 +87,74 @@ def test_run_through_the_router_equals_in_process(
     case = _case(tmp_path, rom_file, "routed", placement=_router_only(router))
     case_file = tmp_path / "routed.toml"
     case_file.write_text(case.source_text)
-    # the router from the case file, as a user would start it
-    r = _start([*CLI, "router", "--case", str(case_file)], tmp_path / "router.log")
-    procs = []
+    procs = _start_routed(tmp_path, case_file, router)
+    r = procs[0]
     try:
-        _wait_for_line(tmp_path / "router.log", f"listening on {router}", r)
-        procs = [
-            _start(
-                [sys.executable, "-m", f"components.{n}", str(case_file), "--wait", "60"],
-                tmp_path / f"{n}.log",
-            )
-            for n in ("structure", "fluid")
-        ]
         result = run_distributed(case)
         _assert_same(reference, read_results(result.rundir))
-        for p in procs:
+        for p in procs[1:]:
             assert p.wait(15) == 0  # served one run and left cleanly
         assert r.poll() is None  # the router outlives runs
         r.send_signal(signal.SIGTERM)
         assert r.wait(10) == 0
     finally:
-        for p in (*procs, r):
+        for p in procs:
             stop(p)
+
+
+def _start_routed(tmp_path: Path, case_file: Path, router: str) -> list[subprocess.Popen]:
+    """The router (from the case), then both components (clients of it)."""
+    r = _start([*CLI, "router", "--case", str(case_file)], tmp_path / "router.log")
+    _wait_for_line(tmp_path / "router.log", f"listening on {router}", r)
+    return [r] + [
+        _start(
+            [sys.executable, "-m", f"components.{n}", str(case_file), "--wait", "60"],
+            tmp_path / f"{n}.log",
+        )
+        for n in ("structure", "fluid")
+    ]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])
+def test_dead_or_hung_component_behind_the_router_stops_the_run(
+    tmp_path,
+    rom_file,  # noqa: F811
+    sig,
+) -> None:
+    """The fluid's link is to the router only: its death (or its silence past the
+    1 s lease) still reaches the orchestrator through the router, within seconds."""
+    router = endpoint()
+    case = _case(tmp_path, rom_file, "routed-fault", steps=200_000, placement=_router_only(router))
+    case_file = tmp_path / "routed.toml"
+    case_file.write_text(case.source_text)
+    results = tmp_path / "routed-fault" / "results.h5"
+    procs = _start_routed(tmp_path, case_file, router)
+    thread = None
+    try:
+        thread, box = _run_in_thread(case)
+        deadline = time.monotonic() + 30
+        while not results.exists() and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.02)
+        time.sleep(0.5)  # well into the steps
+        assert thread.is_alive(), box
+        procs[2].send_signal(sig)
+        hit = time.monotonic()
+        thread.join(20)
+        assert not thread.is_alive()
+        err = box.get("error")
+        assert isinstance(err, ComponentDiedError), box
+        assert err.component == "fluid" and err.step is not None and err.step > 0
+        assert box["at"] - hit <= 5.0
+        got = read_results(results.parent)
+        assert got.attrs["status"] == "failed" and got.rows - 1 == err.step
+        assert procs[1].wait(15) is not None  # the structure process ended with the run
+        assert procs[0].poll() is None  # the router serves on
+    finally:
+        for p in procs:
+            stop(p)
+        if thread is not None:
+            thread.join(10)
 
 
 @pytest.mark.timeout(30)
