@@ -116,14 +116,20 @@ def _start_routed(tmp_path: Path, case_file: Path, router: str) -> list[subproce
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP], ids=["kill", "stop"])
-def test_dead_or_hung_component_behind_the_router_stops_the_run(
+@pytest.mark.parametrize(
+    ("victim", "sig"),
+    [("fluid", signal.SIGKILL), ("fluid", signal.SIGSTOP), ("router", signal.SIGKILL)],
+    ids=["kill-fluid", "stop-fluid", "kill-router"],
+)
+def test_dead_or_hung_component_or_router_stops_the_run(
     tmp_path,
     rom_file,  # noqa: F811
+    victim,
     sig,
 ) -> None:
     """The fluid's link is to the router only: its death (or its silence past the
-    1 s lease) still reaches the orchestrator through the router, within seconds."""
+    1 s lease) still reaches the orchestrator through the router, within seconds.
+    A dead router cuts every link: the run stops naming a component, which exits."""
     router = endpoint()
     case = _case(tmp_path, rom_file, "routed-fault", steps=200_000, placement=_router_only(router))
     case_file = tmp_path / "routed.toml"
@@ -138,18 +144,22 @@ def test_dead_or_hung_component_behind_the_router_stops_the_run(
             time.sleep(0.02)
         time.sleep(0.5)  # well into the steps
         assert thread.is_alive(), box
-        procs[2].send_signal(sig)
+        procs[{"router": 0, "structure": 1, "fluid": 2}[victim]].send_signal(sig)
         hit = time.monotonic()
         thread.join(20)
         assert not thread.is_alive()
         err = box.get("error")
         assert isinstance(err, ComponentDiedError), box
-        assert err.component == "fluid" and err.step is not None and err.step > 0
+        assert err.component == victim or victim == "router", err
+        assert err.step is not None and err.step > 0
         assert box["at"] - hit <= 5.0
         got = read_results(results.parent)
         assert got.attrs["status"] == "failed" and got.rows - 1 == err.step
         assert procs[1].wait(15) is not None  # the structure process ended with the run
-        assert procs[0].poll() is None  # the router serves on
+        if victim == "router":
+            assert procs[2].wait(15) is not None
+        else:
+            assert procs[0].poll() is None  # the router serves on
     finally:
         for p in procs:
             stop(p)
