@@ -165,5 +165,6 @@ def test_component_refused_by_mutual_tls_stops_the_run_within_its_timeout(
     assert code == EXIT_COMPONENT, err
     assert "'fluid' (remote, expected on " + f_ep in err
     assert "did not join run 'refused' within 3 s" in err and "'structure'" not in err
+    assert "it is not reachable: check that its certificate is signed by the root_ca" in err
     assert 2.5 < elapsed < 10.0
     assert not (tmp_path / "refused").exists()  # nothing written

@@ -372,8 +372,16 @@ class Cluster:
                 )
             else:
                 parts.append(f"{name!r} (spawned, log {self.log_dir / (name + '.log')})")
+        hint = ""
+        if any(_placement(self.case, n).tls is not None for n in missing):
+            # a TLS refusal looks like an absent process from here
+            hint = (
+                "; if it is running, it is not reachable: check that its certificate is signed "
+                "by the root_ca of the others and names its host (and theirs by its root_ca)"
+            )
         return (
-            f"component(s) {', '.join(parts)} did not join run {self.run_id!r} within {timeout:g} s"
+            f"component(s) {', '.join(parts)} did not join run {self.run_id!r} within "
+            f"{timeout:g} s{hint}"
         )
 
     # -- events (zenoh threads) ---------------------------------------------------
