@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -180,5 +181,18 @@ def test_router_command_errors(tmp_path) -> None:
     )
     assert out.returncode == 2, out.stderr
     assert "components.structure.router: the case names no router" in out.stderr
+    with socket.socket() as busy:  # a port already taken
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        for args, words in (
+            (["--listen", f"tcp/127.0.0.1:{port}"], "cannot open a zenoh session"),
+            (["--lease", "0"], "--lease: must be > 0"),
+        ):
+            out = subprocess.run(
+                [*CLI, "router", *args], cwd=ROOT, capture_output=True, text=True, timeout=20
+            )
+            assert out.returncode == 2 and words in out.stderr, out.stderr
+            assert "Traceback" not in out.stderr
     with pytest.raises(SetupError, match="at least one endpoint"):
         router_settings(())
