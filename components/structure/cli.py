@@ -2,6 +2,7 @@
 
     panel-cosim rom build -o FILE [--modes 15] [--calibrate-f1 260 | --no-calibrate] [--json]
     panel-cosim rom info FILE [--json]
+    panel-cosim rom riks [FILE | rc19] [--delta-T 11.7] [--dp-max PA] [--json] [--out PATH.h5|.csv]
 
 ``rom build`` builds the RC-19 ROM (thermal modes: uniform 1 K and the
 zero-mean adiabatic wall temperature of the fluid's default boundary-layer
@@ -9,6 +10,12 @@ table), calibrates it (section 5.4) unless told not to, writes it to FILE and
 prints its summary: frequencies with mode labels, the critical buckling mean
 temperature differential before and after calibration, and what the
 calibration changed. ``--json`` prints the same summary as JSON.
+
+``rom riks`` follows the static equilibrium path under a varying uniform
+pressure differential at a fixed mean temperature differential by arc length
+(:mod:`components.structure.continuation`, the paper's Fig. 18 analysis) and
+prints its special points: limit and bifurcation points and the equilibria at
+zero pressure, with the displacement at the probe x/Lp = 0.75, y/Lp = 0.25.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import json
 import time
 from typing import Any
 
-__all__ = ["register", "rom_summary"]
+__all__ = ["register", "rom_summary", "write_path"]
 
 
 def rom_summary(rom: Any) -> dict[str, Any]:
@@ -154,6 +161,133 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def write_path(path: Any, out: str) -> str:
+    """Write an :class:`~components.structure.continuation.EquilibriumPath` to
+    ``out`` (``.h5``: every array and the special points; ``.csv``: one row per
+    path point), through a temporary file renamed into place. Returns the path."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+
+    from components.errors import SetupError
+
+    target = Path(out)
+    suffix = target.suffix.lower()
+    if suffix not in (".h5", ".hdf5", ".csv"):
+        raise SetupError("out", f"must end in .h5, .hdf5 or .csv, got {out!r}")
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        if suffix == ".csv":
+            k = path.eigenvalues.shape[1]
+            cols = [path.lam, path.s, path.probe, path.stable.astype(float), *path.eigenvalues.T]
+            head = "lam,s,w_probe_m,stable," + ",".join(f"eigenvalue_{j}_per_s2" for j in range(k))
+            np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=head, comments="")
+        else:
+            import h5py
+
+            with h5py.File(tmp, "w") as f:
+                for name in ("lam", "q", "s", "eigenvalues", "stable", "probe"):
+                    f[name] = getattr(path, name)
+                f.attrs["stop_reason"] = path.stop_reason
+                for key, value in path.info.items():
+                    f.attrs[key] = value
+                g = f.create_group("special")
+                g["kind"] = np.array([p.kind for p in path.special], dtype="S16")
+                g["step"] = np.array([p.step for p in path.special], dtype=np.int64)
+                g["lam"] = np.array([p.lam for p in path.special])
+                g["probe"] = np.array([p.probe for p in path.special])
+                g["q"] = np.array([p.q for p in path.special]).reshape(-1, path.q.shape[1])
+                g["stable"] = np.array([p.stable for p in path.special], dtype=bool)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return str(target)
+
+
+def _riks(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from components.errors import SetupError
+    from components.structure.continuation import rom_equilibrium_path
+
+    for name in ("delta_T", "dp_max"):
+        if not np.isfinite(getattr(args, name)):
+            raise SetupError(name.replace("_", "-"), f"must be finite, got {getattr(args, name)}")
+    if args.dp_max <= 0:
+        raise SetupError("dp-max", f"must be > 0, got {args.dp_max}")
+    if args.out is not None:  # fail before the path, not after it
+        if Path(args.out).suffix.lower() not in (".h5", ".hdf5", ".csv"):
+            raise SetupError("out", f"must end in .h5, .hdf5 or .csv, got {args.out!r}")
+        if not Path(args.out).parent.is_dir():
+            raise SetupError("out", f"folder {Path(args.out).parent} does not exist")
+    if args.rom == "rc19":
+        from components.structure.builder import build_rc19_rom
+
+        rom, _ = build_rc19_rom(n_modes=15, f1_hz=260.0)
+    else:
+        from components.structure.romfile import load_rom
+
+        rom = load_rom(args.rom)
+    t0 = time.perf_counter()
+    path = rom_equilibrium_path(
+        rom,
+        args.delta_T,
+        lam_min=-args.dp_max,
+        lam_max=args.dp_max,
+        lam_start=-args.dp_max,
+        max_steps=args.max_steps,
+    )
+    elapsed = time.perf_counter() - t0
+    h = rom.thickness
+    points = [
+        {
+            "kind": p.kind,
+            "step": p.step,
+            "dp_Pa": p.lam,
+            "w_probe_m": p.probe,
+            "w_over_h": p.probe / h,
+            "lowest_eigenvalue_per_s2": float(p.eigenvalues[0]),
+            "stable": p.stable,
+        }
+        for p in path.special
+    ]
+    summary = {
+        "rom": args.rom,
+        "delta_T_K": args.delta_T,
+        "dp_range_Pa": [-args.dp_max, args.dp_max],
+        "probe_fractions": list(path.info["probe_fractions"]),
+        "n_points": int(path.lam.size),
+        "stop_reason": path.stop_reason,
+        "time_s": elapsed,
+        "special_points": points,
+        "file": write_path(path, args.out) if args.out else None,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    x, y = path.info["probe_fractions"]
+    print(
+        f"equilibrium path of {args.rom}: delta_T = {args.delta_T:g} K, dp = p_l - p_c from "
+        f"{-args.dp_max:g} Pa, {path.lam.size} points in {elapsed:.2f} s, stop: {path.stop_reason}"
+    )
+    print(f"probe x/Lp = {x:g}, y/Lp = {y:g}; dp > 0 pushes into the cavity, w > 0 out of it")
+    print("  step  kind          dp (Pa)     w/h   lowest eigenvalue (1/s^2)  stable")
+    for p in points:
+        print(
+            f"  {p['step']:4d}  {p['kind']:<11s} {p['dp_Pa']:10.2f}  {p['w_over_h']:7.3f}"
+            f"  {p['lowest_eigenvalue_per_s2']:24.4e}  {'yes' if p['stable'] else 'no'}"
+        )
+    if summary["file"]:
+        print(f"wrote {summary['file']}")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``rom`` command group to the ``panel-cosim`` parser."""
     rom = subparsers.add_parser("rom", help="build or inspect a structural ROM file")
@@ -189,3 +323,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("file", help="ROM file (HDF5)")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.set_defaults(func=_info)
+
+    riks = sub.add_parser(
+        "riks",
+        help="follow the static equilibrium path under a varying pressure (arc length)",
+        description="Follow the static equilibrium path of a ROM under a uniform pressure "
+        "differential dp = p_l - p_c varying from -DP_MAX to DP_MAX at a fixed mean temperature "
+        "differential, by arc length (modified Riks), and print its limit points, bifurcation "
+        "points and zero-pressure equilibria with the displacement at x/Lp = 0.75, y/Lp = 0.25.",
+    )
+    riks.add_argument(
+        "rom", nargs="?", default="rc19", help="ROM file (HDF5), or rc19 (default: build it)"
+    )
+    riks.add_argument(
+        "--delta-T", dest="delta_T", type=float, default=11.7, help="mean dT in K (default 11.7)"
+    )
+    riks.add_argument(
+        "--dp-max",
+        dest="dp_max",
+        type=float,
+        default=3000.0,
+        metavar="PA",
+        help="pressure range +-PA; the path starts at -PA (default 3000)",
+    )
+    riks.add_argument(
+        "--max-steps", dest="max_steps", type=int, default=2000, help="path steps (default 2000)"
+    )
+    riks.add_argument("--json", action="store_true", help="print the result as JSON")
+    riks.add_argument("--out", help="also write the path to PATH.h5 or PATH.csv")
+    riks.set_defaults(func=_riks)

@@ -162,7 +162,8 @@ class SpecialPoint:
     eigenvalues : ndarray, shape (k,)
         Lowest eigenvalues of the symmetric tangent, ascending.
     stable : bool
-        All eigenvalues positive.
+        All eigenvalues positive beyond round-off (so never at a located
+        limit or bifurcation point, where one vanishes).
     probe : float or None
         Probe displacement ``w`` at the point, m (ROM front end only).
     """
@@ -192,7 +193,7 @@ class EquilibriumPath:
     eigenvalues : ndarray, shape (m, k)
         Lowest ``k`` eigenvalues of the symmetric tangent, ascending.
     stable : ndarray of bool, shape (m,)
-        All eigenvalues positive.
+        All eigenvalues positive (beyond 1e-9 of the largest magnitude on the path).
     special : tuple of SpecialPoint
         Limit, bifurcation and load points, in path order.
     stop_reason : str
@@ -511,11 +512,18 @@ def follow_path(
         q=np.array(qs_list),
         s=np.array(ss),
         eigenvalues=eig_arr[:, :k_eig].copy(),
-        stable=eig_arr[:, 0] > 0,
+        stable=eig_arr[:, 0] > 1e-9 * np.abs(eig_arr).max(),
         special=tuple(special),
         stop_reason=stop,
         info={"q_scale": qs.copy(), "lam_scale": ls, "constraint": cfg.constraint},
     )
+
+
+def _stable(ev: np.ndarray) -> np.ndarray:
+    """All eigenvalues positive, beyond round-off (``> 1e-9`` of the largest
+    magnitude, as in the statics)."""
+    ev = np.atleast_2d(ev)
+    return ev[:, 0] > 1e-9 * np.abs(ev).max(axis=1)
 
 
 def _closes(
@@ -611,7 +619,7 @@ def _locate(
                 float(lam),
                 q,
                 ev[: tr.n_eig].copy(),
-                bool(ev[0] > 0),
+                kind == "load" and bool(_stable(ev)[0]),
             )
         )
 
