@@ -16,6 +16,8 @@ Modules, one concept each:
 * :mod:`~orchestrator.transport.distributed`: the cluster of a run, the
   streamed loose scheme and :func:`run_distributed`;
 * :mod:`~orchestrator.transport.ensemble`: several cases in lock-step.
+* :mod:`~orchestrator.transport.router`: ``panel-cosim router``, a zenoh
+  router from the Python package.
 
 The protocol is specified in ``docs/protocol.md``; multi-host setups in
 ``docs/distributed.md``.
