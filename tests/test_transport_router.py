@@ -79,16 +79,39 @@ def test_router_only_components_cannot_reach_each_other_directly(tmp_path) -> No
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.parametrize("protocol", ["tcp", "tls"])
 def test_run_through_the_router_equals_in_process(
     tmp_path,
     rom_file,  # noqa: F811 - the fixture imported above
     reference,  # noqa: F811
+    protocol,
 ) -> None:
     router = endpoint()
-    case = _case(tmp_path, rom_file, "routed", placement=_router_only(router))
+    placement = _router_only(router)
+    extra: list[str] = []
+    if protocol == "tls":  # mutual TLS; the router has a certificate of its own
+        trustme = pytest.importorskip("trustme")
+        ca = trustme.CA()
+        ca.cert_pem.write_to_path(str(tmp_path / "ca.pem"))
+        for name in ("member", "router"):
+            leaf = ca.issue_cert("127.0.0.1", common_name=name)
+            leaf.cert_chain_pems[0].write_to_path(str(tmp_path / f"{name}.pem"))
+            leaf.private_key_pem.write_to_path(str(tmp_path / f"{name}.key"))
+        extra = ["--certificate", str(tmp_path / "router.pem")]
+        extra += ["--private-key", str(tmp_path / "router.key")]
+        router = router.replace("tcp/", "tls/")
+        tls = (
+            'tls = { root_ca = "ca.pem", certificate = "member.pem", '
+            'private_key = "member.key", mutual = true }\n'
+        )
+        placement = placement.replace("tcp/", "tls/").replace(
+            "timeout_s = 30.0\n", f"timeout_s = 30.0\n{tls}"
+        )
+    case = _case(tmp_path, rom_file, "routed", placement=placement)
+    assert case.components.fluid.router == router
     case_file = tmp_path / "routed.toml"
     case_file.write_text(case.source_text)
-    procs = _start_routed(tmp_path, case_file, router)
+    procs = _start_routed(tmp_path, case_file, router, *extra)
     r = procs[0]
     try:
         result = run_distributed(case)
@@ -103,9 +126,11 @@ def test_run_through_the_router_equals_in_process(
             stop(p)
 
 
-def _start_routed(tmp_path: Path, case_file: Path, router: str) -> list[subprocess.Popen]:
+def _start_routed(
+    tmp_path: Path, case_file: Path, router: str, *extra: str
+) -> list[subprocess.Popen]:
     """The router (from the case), then both components (clients of it)."""
-    r = _start([*CLI, "router", "--case", str(case_file)], tmp_path / "router.log")
+    r = _start([*CLI, "router", "--case", str(case_file), *extra], tmp_path / "router.log")
     _wait_for_line(tmp_path / "router.log", f"listening on {router}", r)
     return [r] + [
         _start(
@@ -188,6 +213,7 @@ def test_router_command_errors(tmp_path) -> None:
         for args, words in (
             (["--listen", f"tcp/127.0.0.1:{port}"], "cannot open a zenoh session"),
             (["--lease", "0"], "--lease: must be > 0"),
+            (["--certificate", "c.pem"], "--certificate: --certificate and --private-key go"),
         ):
             out = subprocess.run(
                 [*CLI, "router", *args], cwd=ROOT, capture_output=True, text=True, timeout=20

@@ -11,8 +11,10 @@ run, until Ctrl-C or SIGTERM::
 
 With ``--case``, the router listens on the ``router`` endpoint(s) named in
 the case's ``[components.*]`` tables and takes their ``tls`` and
-``access_control`` settings (a component with a router and no ``endpoints``
-of its own is a zenoh client of the router: it is reachable only through it).
+``access_control`` settings (``--certificate`` / ``--private-key`` give the
+router a certificate of its own, signed by the case's ``root_ca``). A
+component with a router and no ``endpoints`` of its own is a zenoh client of
+the router: it is reachable only through it.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import signal
 import threading
 from collections.abc import Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -129,6 +132,19 @@ def _serve(args: argparse.Namespace) -> int:
             settings = replace(settings, listen=tuple(args.listen))
     else:
         settings = router_settings(tuple(args.listen or (DEFAULT_ENDPOINT,)))
+    if (args.certificate is None) != (args.private_key is None):
+        raise SetupError("--certificate", "--certificate and --private-key go together")
+    if args.certificate is not None:
+        if settings.tls is None:
+            raise SetupError("--certificate", "needs a case with tls tables (--case)")
+        for flag, path in (
+            ("--certificate", args.certificate),
+            ("--private-key", args.private_key),
+        ):
+            if not Path(path).is_file():
+                raise SetupError(flag, f"file not found: {path}")
+        tls = replace(settings.tls, certificate=args.certificate, private_key=args.private_key)
+        settings = replace(settings, tls=tls)
     if args.lease is not None:
         if not args.lease > 0:
             raise SetupError("--lease", f"must be > 0, got {args.lease}")
@@ -167,5 +183,11 @@ def register(subparsers: Any) -> None:
         help=f"endpoints to listen on (default: the case's router, else {DEFAULT_ENDPOINT})",
     )
     p.add_argument("--case", help="take the router endpoint, TLS and access control from a case")
+    p.add_argument(
+        "--certificate",
+        metavar="PEM",
+        help="the router's own TLS certificate (default: the case's structure certificate)",
+    )
+    p.add_argument("--private-key", metavar="PEM", help="its key (with --certificate)")
     p.add_argument("--lease", type=float, help=f"transport lease, s (default {DEFAULT_LEASE_S:g})")
     p.set_defaults(func=_serve)
