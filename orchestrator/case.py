@@ -456,6 +456,14 @@ class Components(_Section):
                     raise _KeyError(
                         f"{b}.router", f"{pb.router!r} is the {a}'s own listen endpoint"
                     )
+        for a, b in (("structure", "fluid"), ("fluid", "structure")):
+            pa, pb = getattr(self, a), getattr(self, b)
+            if pa.where == "remote" and pa.router and not pa.endpoints and not pb.router:
+                raise _KeyError(
+                    f"{b}.router",
+                    f"is required: the {a} listens nowhere and joins only through its router "
+                    f"({pa.router}), so the {b} must connect to that router too",
+                )
         if (s.tls is None) != (f.tls is None):
             without = "fluid" if f.tls is None else "structure"
             raise _KeyError(

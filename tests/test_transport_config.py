@@ -77,6 +77,7 @@ BAD = [
         "components.structure.router",
         "the fluid's own listen endpoint",
     ),
+    ('router = "tcp/127.0.0.1:7447"\n', "components.fluid.router", "must connect to that router"),
     # TLS against the protocol, files, pairs
     ('endpoints = ["tls/127.0.0.1:7451"]\n', "components.structure.endpoints", "no tls table"),
     (
