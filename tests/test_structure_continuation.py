@@ -146,12 +146,13 @@ def test_thermal_path_bifurcates_at_the_critical_temperature(rc19_rom_calibrated
     assert path.info["unit"] == "K"
 
 
+DP_MAX = 2500.0  # Pa, beyond every limit load of the path
+
+
 @pytest.fixture(scope="module")
 def rc19_path(rc19_rom_calibrated):
-    """The Fig. 18 path: dT = 11.7 K, uniform dp from -1500 Pa (the out-of-cavity well)."""
-    return rom_equilibrium_path(
-        rc19_rom_calibrated, 11.7, lam_min=-1500.0, lam_max=1500.0, max_steps=130
-    )
+    """The Fig. 18 path: dT = 11.7 K, uniform dp from -2500 Pa (the out-of-cavity well)."""
+    return rom_equilibrium_path(rc19_rom_calibrated, 11.7, lam_min=-DP_MAX, lam_max=DP_MAX)
 
 
 def test_rc19_path_points_are_equilibria(rc19_rom_calibrated, rc19_path):
@@ -171,7 +172,7 @@ def test_rc19_path_points_are_equilibria(rc19_rom_calibrated, rc19_path):
         q = static_equilibrium(rom, 11.7, path.lam[i], q_guess=path.q[i] * 1.01)
         assert np.linalg.norm(q - path.q[i]) <= 1e-8 * np.linalg.norm(path.q[i])
     # the start is the load-controlled equilibrium, its mirror (odd force: K2 = Fth = 0) too
-    mirror = static_equilibrium(rom, 11.7, 1500.0)
+    mirror = static_equilibrium(rom, 11.7, DP_MAX)
     assert np.linalg.norm(mirror + path.q[0]) <= 1e-8 * np.linalg.norm(path.q[0])
 
 
@@ -185,16 +186,15 @@ def test_rc19_coexisting_wells_at_zero_pressure(rc19_rom_calibrated, rc19_path):
     assert all(p.lam == 0.0 for p in zero)
     stable = [p for p in zero if p.stable]
     assert len(stable) >= 2
-    w = np.array([p.probe for p in stable])
-    assert w.max() > h and w.min() < -h  # out of and into the cavity at the probe
-    up, down = stable[int(np.argmax(w))], stable[int(np.argmin(w))]
-    # an unstable equilibrium between them on the path
-    between = [
-        p
-        for p in zero
-        if not p.stable and min(up.step, down.step) < p.step < max(up.step, down.step)
-    ]
-    assert between and all(down.probe < p.probe < up.probe for p in between)
+    # the first well (out of the cavity at the probe) and the next one on the
+    # other side, into the cavity
+    up = stable[0]
+    down = next(p for p in stable if p.probe * up.probe < 0)
+    assert up.probe > h and down.probe < -h
+    # an unstable equilibrium between them, along the path and at the probe
+    between = [p for p in zero if up.step < p.step < down.step]
+    assert between and not any(p.stable for p in between)
+    assert any(down.probe < p.probe < up.probe for p in between)
     assert all(tangent_eigenvalues(rom, 11.7, p.q)[0] < 0 for p in between)
     # the wells are the section 5.3 initial states: a -300 Pa pre-load picks the
     # out-of-cavity well, a weak one the other
@@ -203,22 +203,53 @@ def test_rc19_coexisting_wells_at_zero_pressure(rc19_rom_calibrated, rc19_path):
         assert np.linalg.norm(q0 - well.q) <= 1e-8 * np.linalg.norm(well.q)
 
 
+def test_rc19_path_is_odd_symmetric(rc19_rom_calibrated, rc19_path):
+    # K2 = Fth = 0 (flat panel): f(-q) = -f(q), so the path from the out-of-cavity
+    # well at -dp_max through the flat state must end on the mirror well at +dp_max
+    # and its special points must come in pairs (lam, w) <-> (-lam, -w).
+    rom, path = rc19_rom_calibrated, rc19_path
+    assert path.stop_reason == "lam_max" and path.lam[-1] == DP_MAX
+    assert np.linalg.norm(path.q[-1] + path.q[0]) <= 1e-8 * np.linalg.norm(path.q[0])
+    for kind, tol in (("limit", 1e-6), ("load", 1e-6), ("bifurcation", 1e-3)):
+        pts = path.points(kind)
+        lam = np.array([p.lam for p in pts])
+        w = np.array([p.probe for p in pts]) / rom.thickness
+        assert np.allclose(lam, -lam[::-1], atol=tol * DP_MAX)
+        assert np.allclose(w, -w[::-1], atol=tol)
+    flat = [p for p in path.points("load") if np.linalg.norm(p.q) < 1e-9]
+    assert len(flat) == 1 and not flat[0].stable  # the flat state, once, in the middle
+
+
 def test_cli_riks_json_and_out(tmp_path, capsys):
     out = tmp_path / "path.csv"
-    argv = ["rom", "riks", "--dp-max", "1500", "--max-steps", "90", "--json", "--out", str(out)]
+    argv = ["rom", "riks", "--dp-max", "2500", "--json", "--out", str(out)]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["delta_T_K"] == 11.7 and summary["probe_fractions"] == [0.75, 0.25]
-    kinds = [p["kind"] for p in summary["special_points"]]
-    assert "limit" in kinds and "load" in kinds
-    stable_zero = [p for p in summary["special_points"] if p["kind"] == "load" and p["stable"]]
-    assert len(stable_zero) == 2
-    assert stable_zero[0]["w_over_h"] > 1 > -1 > stable_zero[1]["w_over_h"]
+    assert summary["stop_reason"] == "lam_max"
+    points = summary["special_points"]
+    limits = [p["dp_Pa"] for p in points if p["kind"] == "limit"]
+    assert min(limits) < -1000 and max(limits) > 1000
+    stable_zero = [p["w_over_h"] for p in points if p["kind"] == "load" and p["stable"]]
+    assert max(stable_zero) > 1 and min(stable_zero) < -1
     table = np.loadtxt(out, delimiter=",", skiprows=1)
     assert table.shape == (summary["n_points"], 7)
-    assert table[0, 0] == -1500.0
+    assert table[0, 0] == -2500.0 and table[-1, 0] == 2500.0
     assert summary["file"] == str(out)
     assert [p.name for p in tmp_path.iterdir()] == ["path.csv"]  # no temporary left
+
+
+def test_write_path_h5(tmp_path, rc19_path):
+    import h5py
+
+    from components.structure.cli import write_path
+
+    write_path(rc19_path, str(tmp_path / "p.h5"))
+    with h5py.File(tmp_path / "p.h5") as f:
+        assert np.array_equal(f["lam"][()], rc19_path.lam)
+        assert np.array_equal(f["q"][()], rc19_path.q)
+        assert f["special/kind"].shape == (len(rc19_path.special),)
+        assert f.attrs["stop_reason"] == "lam_max" and f.attrs["unit"] == "Pa"
 
 
 def test_cli_riks_bad_input(tmp_path, capsys):

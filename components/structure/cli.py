@@ -347,7 +347,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="pressure range +-PA; the path starts at -PA (default 3000)",
     )
     riks.add_argument(
-        "--max-steps", dest="max_steps", type=int, default=2000, help="path steps (default 2000)"
+        "--max-steps", dest="max_steps", type=int, default=5000, help="path steps (default 5000)"
     )
     riks.add_argument("--json", action="store_true", help="print the result as JSON")
     riks.add_argument("--out", help="also write the path to PATH.h5 or PATH.csv")

@@ -24,8 +24,9 @@ Method (Riks 1979, Crisfield 1981, as in "modified Riks" static analyses):
   bifurcation point itself, which the path steps over.
 * Adaptive arc length: ``ds <- ds sqrt(n_target / n_iterations)``, bounded to
   a factor 2 per step and to ``[ds_min, ds_max]``. A step whose corrector fails,
-  goes backwards, or turns the tangent by more than ``max_turn_deg`` is
-  retried with half the arc length, at most ``max_halvings`` times in a row;
+  goes backwards, turns the tangent by more than ``max_turn_deg`` or changes
+  the sign of more than one tangent eigenvalue is retried with half the arc
+  length, at most ``max_halvings`` times in a row;
   then :class:`~components.errors.ConvergenceError` names the path step, the
   load and the residual.
 * Stopping: ``lam`` leaving ``[lam_min, lam_max]`` (the last point is put on
@@ -108,13 +109,13 @@ class ArcLength:
         Arc-length tolerance of the special point location (scaled).
     """
 
-    ds: float = 0.02
+    ds: float = 0.01
     ds_min: float = 1e-6
-    ds_max: float = 0.05
+    ds_max: float = 0.02
     target_iterations: int = 4
     max_iterations: int = 25
     max_halvings: int = 10
-    max_turn_deg: float = 10.0
+    max_turn_deg: float = 5.0
     constraint: str = "normal_plane"
     tol: float = 1e-11
     locate_tol: float = 1e-12
@@ -330,7 +331,7 @@ def follow_path(
     lam_max: float = np.inf,
     direction: int = 1,
     max_length: float = np.inf,
-    max_steps: int = 500,
+    max_steps: int = 5000,
     q_scale: float | np.ndarray = 1.0,
     lam_scale: float = 1.0,
     lam_marks: Sequence[float] = (),
@@ -451,7 +452,12 @@ def follow_path(
         if ok:
             x_step = np.concatenate([(q_b - qa) / qs, [(l_b - la) / ls]])
             t_b = tr.tangent(K, r_lam, ta)
-            ok = x_step @ ta > 0 and t_b @ ta >= cos_turn
+            # one eigenvalue sign change per step at most: near-coincident
+            # special points (a limit point next to a bifurcation) are where a
+            # long step jumps between branches
+            ev_b = tr.spectrum(K)
+            crossings = int(np.count_nonzero((eigs[-1] > 0) != (ev_b > 0)))
+            ok = x_step @ ta > 0 and t_b @ ta >= cos_turn and crossings <= 1
             if not ok and ds <= cfg.ds_min * 1.000001:
                 ok = x_step @ ta > 0  # the shortest step: accept a sharp turn
         if not ok:
@@ -693,7 +699,7 @@ def rom_equilibrium_path(
     q_start: np.ndarray | None = None,
     probe: tuple[float, float] = PROBE_FRACTIONS,
     lam_marks: Sequence[float] = (0.0,),
-    max_steps: int = 500,
+    max_steps: int = 5000,
     max_length: float = np.inf,
     n_eig: int = 3,
     settings: ArcLength | None = None,
