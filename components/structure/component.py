@@ -15,6 +15,7 @@ scheme instead (:class:`~components.structure.newmark.EnergyNewmark`,
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Mapping
 from typing import Any
 
@@ -115,11 +116,7 @@ class StructureComponent:
         self.N = rom.n_nodes
         # reference kernel: one matmul gives w and dw/dx of q and w of qdot,
         # [q; qdot] @ [phi, phi_x]^T; the fast kernel does it in C (SurfaceStep)
-        self._shapesT = np.ascontiguousarray(np.vstack([rom.phi, rom.phi_x]).T)
-        self._phiT = np.ascontiguousarray(rom.phi.T)
-        self._phixT = np.ascontiguousarray(rom.phi_x.T)
-        self._negT = np.ascontiguousarray(-rom.T)
-        self._Tsum = rom.T.sum(axis=1)
+        self._shapesT, self._phiT, self._phixT, self._negT, self._Tsum = _surface_matrices(rom)
         self._integ: NewmarkBase | None = None
         self._p_c = 0.0
         self._Fpc = np.zeros(self.n)  # T @ 1 * p_c
@@ -370,6 +367,33 @@ class StructureComponent:
         """The fields as views of one fresh (3N + 2n,) array: w, dwdx, dwdt, q, qdot."""
         sw, sx, st, sq, sv = self._slices
         return {"w": out[sw], "dwdx": out[sx], "dwdt": out[st], "q": out[sq], "qdot": out[sv]}
+
+
+_SURFACE: weakref.WeakKeyDictionary[Rom, tuple[np.ndarray, ...]] = weakref.WeakKeyDictionary()
+
+
+def _surface_matrices(rom: Rom) -> tuple[np.ndarray, ...]:
+    """The read-only surface matrices of ``rom``: ``[phi, phi_x]^T`` (2N, n),
+    ``phi^T``, ``phi_x^T``, ``-T`` (C-contiguous, as the kernels need them) and
+    the row sums of ``T`` (n,).
+
+    Built once per ROM object: the members of an ensemble share their ROM, so
+    they share these too (B copies of about 0.4 MB each would not stay in cache;
+    the batched step ran about 1.5 x slower per member).
+    """
+    cached = _SURFACE.get(rom)
+    if cached is None:
+        cached = (
+            np.ascontiguousarray(np.vstack([rom.phi, rom.phi_x]).T),
+            np.ascontiguousarray(rom.phi.T),
+            np.ascontiguousarray(rom.phi_x.T),
+            np.ascontiguousarray(-rom.T),
+            rom.T.sum(axis=1),
+        )
+        for a in cached:
+            a.setflags(write=False)
+        _SURFACE[rom] = cached
+    return cached
 
 
 def _scalar(value: Any, field: str) -> float:
