@@ -179,26 +179,30 @@ def test_rc19_path_points_are_equilibria(rc19_rom_calibrated, rc19_path):
 def test_rc19_coexisting_wells_at_zero_pressure(rc19_rom_calibrated, rc19_path):
     rom, path = rc19_rom_calibrated, rc19_path
     h = rom.thickness
+    centre = 10 * 41 + 20  # node (x/Lp, y/Lp) = (0.5, 0.25)
     limits = path.points("limit")
     assert len(limits) >= 2
     assert limits[0].lam > 0 > limits[1].lam  # snap into the cavity, then back
     zero = path.points("load")
     assert all(p.lam == 0.0 for p in zero)
     stable = [p for p in zero if p.stable]
-    assert len(stable) >= 2
-    # the first well (out of the cavity at the probe) and the next one on the
-    # other side, into the cavity
-    up = stable[0]
-    down = next(p for p in stable if p.probe * up.probe < 0)
-    assert up.probe > h and down.probe < -h
-    # an unstable equilibrium between them, along the path and at the probe
+    # the buckled wells out of and into the cavity (centre and probe), mirror images
+    up, down = stable[0], stable[-1]
+    assert (rom.phi @ up.q)[centre] > h and up.probe > h
+    assert (rom.phi @ down.q)[centre] < -h and down.probe < -h
+    assert np.linalg.norm(down.q + up.q) <= 1e-8 * np.linalg.norm(up.q)
+    # unstable equilibria between them along the path, one between them at the probe
     between = [p for p in zero if up.step < p.step < down.step]
-    assert between and not any(p.stable for p in between)
-    assert any(down.probe < p.probe < up.probe for p in between)
-    assert all(tangent_eigenvalues(rom, 11.7, p.q)[0] < 0 for p in between)
+    assert any(not p.stable and down.probe < p.probe < up.probe for p in between)
+    assert all(tangent_eigenvalues(rom, 11.7, p.q)[0] < 0 for p in between if not p.stable)
+    # a third co-existing stable well: the antisymmetric (1,2) shape (the calibrated
+    # ROM's first buckling mode), flat at the centre, |w| > h at the probe
+    (anti,) = [p for p in stable[1:-1] if p.probe < 0]
+    assert abs((rom.phi @ anti.q)[centre]) < 1e-3 * h and anti.probe < -h
+    assert rom.mode_labels[int(np.argmax(np.abs(anti.q)))] == "(1,2)"
     # the wells are the section 5.3 initial states: a -300 Pa pre-load picks the
-    # out-of-cavity well, a weak one the other
-    for dp, well in ((-300.0, up), (-5.0, down)):
+    # out-of-cavity well, a weak one the (1,2) well
+    for dp, well in ((-300.0, up), (-5.0, anti)):
         q0 = initial_state(rom, 11.7, dp, "static_released")
         assert np.linalg.norm(q0 - well.q) <= 1e-8 * np.linalg.norm(well.q)
 
