@@ -409,3 +409,33 @@ def test_energy_conserved_with_quadratic_stiffness_and_thermal_load(cls, n, impe
     assert np.abs(E - E0).max() <= 1e-8 * scale
     Qn, Vn = _history(FastNewmark(rom, tau, q0=q0, v0=v0, tol=TOL), n)
     assert np.abs(energy(rom, tau, Qn, Vn) - E0).max() > 1e-6 * scale
+
+
+@pytest.mark.parametrize("kind", ["loose", "monolithic"])
+def test_coupled_run_with_the_energy_integrator(tmp_path, rc19_rom_calibrated, kind):
+    """A coupled RC-19 case with ``[structure] integrator = "energy"`` (the
+    structure component, or the monolithic scheme's own integrator) follows
+    the Newmark run of the same case within the second-order difference of
+    the two schemes: close, and not identical."""
+    from orchestrator.assembly import assemble
+    from orchestrator.case import parse_case
+
+    rom = rc19_rom_calibrated
+    runs = {}
+    for integrator in ("newmark", "energy"):
+        case = parse_case(
+            f'[time]\nduration = 0.001\ndt = 1e-5\n[scheme]\nkind = "{kind}"\n'
+            f'[structure]\nintegrator = "{integrator}"\n'
+            f'[output]\ndirectory = "{tmp_path}"\n',
+            tmp_path,
+        )
+        asm = assemble(case, rom=rom)
+        if kind == "monolithic":
+            assert asm.scheme.integrator.scheme == integrator
+        q = [asm.kinematics0["q"]]
+        for k in range(case.time.n_steps):
+            q.append(asm.scheme.advance(k, k * 1e-5, 1e-5)["q"])
+        asm.terminate()
+        runs[integrator] = np.array(q)
+    diff = np.abs(runs["energy"] - runs["newmark"]).max()
+    assert 0 < diff < 1e-4 * np.abs(runs["newmark"]).max()  # measured 2e-6
