@@ -390,6 +390,24 @@ def test_case_selects_the_energy_integrator(rc19_rom_calibrated):
     assert "structure.integrator" in str(info.value)
 
 
+def test_fmu_structure_refuses_the_energy_integrator(tmp_path):
+    """The FMU integrates with Newmark only: asking it for the energy scheme is
+    a setup error naming the key, before the FMU is loaded."""
+    from orchestrator.assembly import make_component
+    from orchestrator.case import parse_case
+
+    fmu = tmp_path / "structure.fmu"
+    fmu.write_bytes(b"not loaded")
+    case = parse_case(
+        '[structure]\nintegrator = "energy"\n'
+        f'[components.structure]\nwhere = "fmu"\nfmu = "{fmu}"\n',
+        tmp_path,
+    )
+    with pytest.raises(SetupError, match="Newmark only") as info:
+        make_component(case, "structure")
+    assert info.value.field == "structure.integrator"
+
+
 @pytest.mark.parametrize(
     ("cls", "n"), [(FastEnergyNewmark, 10_000), (EnergyNewmark, 1_000)], ids=IDS[::-1]
 )
