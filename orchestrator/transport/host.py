@@ -366,16 +366,23 @@ class ComponentHost:
                 self._alive_cv.wait(left)
 
     def _recv(
-        self, k: int, reads: Mapping[str, tuple[int, ...]], fast: wire.StepReader | None = None
+        self,
+        k: int,
+        reads: Mapping[str, tuple[int, ...]],
+        fast: wire.StepReader | None = None,
+        payload: bytes | None = None,
     ) -> dict[str, np.ndarray]:
-        """The upstream outputs of step ``k``; rejected messages are reported and skipped."""
+        """The upstream outputs of step ``k``; rejected messages are reported and skipped.
+
+        ``payload``: a message already received (that ``fast`` did not accept).
+        """
         while True:
-            sample = self._data.recv()
-            payload = sample.payload.to_bytes()
-            if fast is not None:
-                got = fast.read(payload, k)
-                if got is not None:
-                    return got
+            if payload is None:
+                payload = self._data.recv().payload.to_bytes()
+                if fast is not None:
+                    got = fast.read(payload, k)
+                    if got is not None:
+                        return got
             try:
                 env = wire.decode(payload, run_id=self.run_id, kinds=("fields", "fault"))
                 if env.kind == "fault":
@@ -392,6 +399,8 @@ class ComponentHost:
                     "%s: rejected a message on %s at step %d: %s", self.name, self._in_key, k, exc
                 )
                 self._report(exc, step=k)
+            finally:
+                payload = None
 
     def _publish(
         self, k: int, dt: float, outputs: Mapping[str, np.ndarray], send: tuple[str, ...] = ()
@@ -431,8 +440,13 @@ class ComponentHost:
                     raise ProtocolError("run before initialize: no outputs at the first step")
                 self._publish(s.k0, s.dt, self._last_outputs, s.send)
             fast = wire.StepReader(self.run_id, self.upstream, s.reads)
+            read, recv = fast.read, self._data.recv
             for k in range(s.k0, s.k0 + s.n_steps):
-                inputs = self._recv(k, s.reads, fast)
+                # the fast path inline: the expected message, checked by its bytes
+                payload = recv().payload.to_bytes()
+                inputs = read(payload, k)
+                if inputs is None:
+                    inputs = self._recv(k, s.reads, fast, payload)
                 out = comp.step(k * s.dt, s.dt, inputs)
                 self._publish(k + 1 if s.role == LEADER else k, s.dt, out, s.send)
                 self._last_outputs = out
@@ -475,31 +489,46 @@ class _RecordBatch:
     the first step in it and whose arrays are stacked on a new leading axis
     (steps). ``body = {"count": K, "final": bool}``; ``final`` marks the last
     batch of a schedule (sent also when the schedule ends early).
+
+    The rows are copied into buffers of ``record_max`` rows allocated at the
+    first step, so a step costs one small copy per field and a batch one encode
+    (no per-row arrays, no stacking).
     """
 
     def __init__(self, host: ComponentHost, s: Schedule) -> None:
         self.host = host
         self.s = s
         self.first: int | None = None
-        self.rows: list[Mapping[str, np.ndarray]] = []
+        self.count = 0
+        self.bufs: dict[str, np.ndarray] | None = None
         self.since = time.monotonic()
 
     def add(self, k: int, out: Mapping[str, np.ndarray]) -> None:
-        if self.first is None:
+        if self.count == 0:
             self.first = k
             self.since = time.monotonic()
-        self.rows.append({n: np.array(out[n]) for n in self.s.record})
-        if len(self.rows) >= self.s.record_max or (
+            if self.bufs is None:
+                self.bufs = {}
+                for n in self.s.record:
+                    a = np.asarray(out[n])
+                    self.bufs[n] = np.empty((max(self.s.record_max, 1), *a.shape), a.dtype)
+        i = self.count
+        for n, buf in self.bufs.items():
+            buf[i] = out[n]
+        self.count = i + 1
+        if self.count >= self.s.record_max or (
             time.monotonic() - self.since >= self.s.record_interval_s
         ):
             self.flush(final=False)
 
     def flush(self, *, final: bool) -> None:
-        if not self.rows and not final:
+        if not self.count and not final:
             return
         first = self.first if self.first is not None else -1
         stacked = (
-            {n: np.stack([r[n] for r in self.rows]) for n in self.s.record} if self.rows else {}
+            {n: buf[: self.count] for n, buf in self.bufs.items()}
+            if self.count and self.bufs is not None
+            else {}
         )
         msg = wire.encode(
             self.host.run_id,
@@ -508,7 +537,7 @@ class _RecordBatch:
             first,
             first * self.s.dt,
             fields=stacked,
-            body={"count": len(self.rows), "final": final},
+            body={"count": self.count, "final": final},
         )
         self.host._records.put(msg)
-        self.first, self.rows = None, []
+        self.first, self.count = None, 0
