@@ -32,8 +32,9 @@ Method (Riks 1979, Crisfield 1981, as in "modified Riks" static analyses):
 * Stopping: ``lam`` leaving ``[lam_min, lam_max]`` (the last point is put on
   the bound exactly), the path length ``max_length`` (scaled), ``max_steps``,
   or a closed loop (the path returns onto a point it passed, same direction).
-* Special points, each located by Brent's method on the arc length of the
-  step that contains it, to ``locate_tol`` (scaled arc length): a **limit
+* Special points, each located by the Illinois (regula falsi) method on the
+  arc length of the step that contains it, to ``locate_tol`` (scaled arc
+  length; :attr:`SpecialPoint.width` says what was reached): a **limit
   point** where ``dlam/ds`` changes sign (a root of the tangent's load
   component); a **bifurcation point** where an eigenvalue of the symmetric
   part of ``dr/dq`` changes sign without a load extremum (a root of that
@@ -53,7 +54,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
-from scipy.optimize import brentq
 
 from components.errors import ConvergenceError, SetupError
 from components.structure.forces import ModalForce
@@ -104,7 +104,9 @@ class ArcLength:
         ``"normal_plane"`` (Riks) or ``"spherical"`` (Crisfield).
     tol : float
         Relative residual tolerance: ``|r| <= tol (|dr/dq q| + |dr/dlam|
-        max(|lam|, lam_scale))``.
+        max(|lam|, lam_scale))``; up to ``100 tol`` is accepted once the
+        Newton corrections are at round-off (next to a bifurcation point, where
+        the bordered matrix is singular).
     locate_tol : float
         Arc-length tolerance of the special point location (scaled).
     """
@@ -165,6 +167,11 @@ class SpecialPoint:
     stable : bool
         All eigenvalues positive beyond round-off (so never at a located
         limit or bifurcation point, where one vanishes).
+    width : float
+        Width of the final root bracket (scaled arc length): ``<= locate_tol``
+        unless the corrector could not converge closer to an exact (symmetry)
+        bifurcation point, where the bordered matrix is singular; 0 for load
+        points, solved at the load exactly.
     probe : float or None
         Probe displacement ``w`` at the point, m (ROM front end only).
     """
@@ -176,6 +183,7 @@ class SpecialPoint:
     q: np.ndarray
     eigenvalues: np.ndarray
     stable: bool
+    width: float = 0.0
     probe: float | None = None
 
 
@@ -257,8 +265,14 @@ class _Tracer:
         A[n] = t_prev
         b = np.zeros(n + 1)
         b[n] = 1.0
-        t = np.linalg.solve(A, b)
-        return t / np.linalg.norm(t)
+        try:
+            t = np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:  # exactly on a bifurcation point: 2-D null space
+            t = np.linalg.lstsq(A, b, rcond=None)[0]
+        norm = float(np.linalg.norm(t))
+        if not (np.isfinite(norm) and norm > 0):
+            raise np.linalg.LinAlgError("no path tangent")
+        return t / norm
 
     def correct(
         self,
@@ -281,6 +295,7 @@ class _Tracer:
         A = np.empty((n + 1, n + 1))
         rhs = np.empty(n + 1)
         rel = np.inf
+        dnorm = np.inf
         for it in range(self.cfg.max_iterations + 1):
             r, K, r_lam = self.evaluate(q, lam)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(K))):
@@ -295,7 +310,12 @@ class _Tracer:
             else:  # fixed load
                 g, gq, gl = dmu - ds, np.zeros(n), 1.0 / self.ls
             rel = self.relative(r, K, r_lam, q, lam)
-            if it > 0 and rel <= self.cfg.tol and abs(g) <= 1e-3 * self.cfg.tol * max(ds, 1.0):
+            on_plane = abs(g) <= 1e-3 * self.cfg.tol * max(ds, 1.0)
+            # next to a singular bordered matrix (a bifurcation point) round-off
+            # stalls the residual above tol: accept it when the corrections
+            # are at round-off and it is within 100 tol
+            stalled = it > 1 and dnorm <= 1e-12 and rel <= 100.0 * self.cfg.tol
+            if it > 0 and (rel <= self.cfg.tol or stalled) and on_plane:
                 return q, lam, it, rel, K, r_lam
             if it == self.cfg.max_iterations:
                 break
@@ -307,6 +327,7 @@ class _Tracer:
                 return q, lam, it, rel, None, None
             if not np.all(np.isfinite(dx)):
                 return q, lam, it, rel, None, None
+            dnorm = float(np.linalg.norm(dx[:n] / self.qs) + abs(dx[n]) / self.ls)
             q = q + dx[:n]
             lam = lam + float(dx[n])
         return q, lam, self.cfg.max_iterations, rel, None, None
@@ -451,7 +472,10 @@ def follow_path(
         ok = K is not None
         if ok:
             x_step = np.concatenate([(q_b - qa) / qs, [(l_b - la) / ls]])
-            t_b = tr.tangent(K, r_lam, ta)
+            try:
+                t_b = tr.tangent(K, r_lam, ta)
+            except np.linalg.LinAlgError:
+                t_b = -ta  # rejected below
             # one eigenvalue sign change per step at most: near-coincident
             # special points (a limit point next to a bifurcation) are where a
             # long step jumps between branches
@@ -459,7 +483,7 @@ def follow_path(
             crossings = int(np.count_nonzero((eigs[-1] > 0) != (ev_b > 0)))
             ok = x_step @ ta > 0 and t_b @ ta >= cos_turn and crossings <= 1
             if not ok and ds <= cfg.ds_min * 1.000001:
-                ok = x_step @ ta > 0  # the shortest step: accept a sharp turn
+                ok = x_step @ ta > 0 and t_b @ ta > 0  # the shortest step: accept a sharp turn
         if not ok:
             halvings += 1
             if halvings > cfg.max_halvings or ds <= cfg.ds_min * 1.000001:
@@ -551,6 +575,44 @@ def _closes(
     return bool(dist[j] < 0.5 * ds and ts[j] @ ts[-1] > 0.9)
 
 
+def _root(
+    fun: Callable[[float], float], a: float, fa: float, b: float, fb: float, tol: float
+) -> tuple[float, float]:
+    """Root of ``fun`` bracketed by ``[a, b]`` (Illinois regula falsi, bisection
+    where a point cannot be solved): the bracket end nearer the root and the
+    final bracket width. The bracket ends are always solved points."""
+    ga, gb = fa, fb  # true values at the ends (fa, fb are Illinois-weighted)
+    side = 0
+    for _ in range(200):
+        if b - a <= tol:
+            break
+        x = (a * fb - b * fa) / (fb - fa)
+        if not a < x < b:
+            x = 0.5 * (a + b)
+        try:
+            fx = fun(x)
+        except ConvergenceError:
+            x = 0.5 * (a + b)
+            try:
+                fx = fun(x)
+            except ConvergenceError:
+                log.info("special point located to %.3g (scaled arc length) only", b - a)
+                break
+        if fx == 0.0:
+            return x, 0.0
+        if (fx > 0) == (ga > 0):
+            a, fa, ga = x, fx, fx
+            if side == -1:
+                fb *= 0.5
+            side = -1
+        else:
+            b, fb, gb = x, fx, fx
+            if side == 1:
+                fa *= 0.5
+            side = 1
+    return (a if abs(ga) <= abs(gb) else b), b - a
+
+
 def _locate(
     tr: _Tracer,
     step: int,
@@ -592,7 +654,10 @@ def _locate(
         if K is None:
             return False
         known[sigma] = np.concatenate([q, [lam]])
-        cache[sigma] = (q, lam, K, tr.tangent(K, r_lam, ta))
+        try:
+            cache[sigma] = (q, lam, K, tr.tangent(K, r_lam, ta))
+        except np.linalg.LinAlgError:
+            return False
         return True
 
     def point(sigma: float) -> tuple:
@@ -614,7 +679,7 @@ def _locate(
             targets.append(0.5 * (nearest + targets[-1]))
         return cache[sigma]
 
-    def record(kind: str, q: np.ndarray, lam: float, K: np.ndarray) -> None:
+    def record(kind: str, q: np.ndarray, lam: float, K: np.ndarray, width: float = 0.0) -> None:
         ev = tr.spectrum(K)
         chord = np.linalg.norm((np.concatenate([q, [lam]]) - x_a) / scale)
         found.append(
@@ -626,30 +691,29 @@ def _locate(
                 q,
                 ev[: tr.n_eig].copy(),
                 kind == "load" and bool(_stable(ev)[0]),
+                width=float(width),
             )
         )
 
     tol = tr.cfg.locate_tol
+    cache[0.0] = (qa, la, tr.evaluate(qa, la)[1], ta)
+    cache[sigma_b] = (q_b, l_b, tr.evaluate(q_b, l_b)[1], t_b)
     crossing = [k for k in range(ev_a.size) if (ev_a[k] > 0) != (ev_b[k] > 0)]
     if ta[n] * t_b[n] < 0:  # dlam/ds changes sign: a limit point
-
-        def dlam(x: float) -> float:
-            return float(ta[n]) if x == 0 else float(t_b[n]) if x == sigma_b else point(x)[3][n]
-
-        q, lam, K, _ = point(brentq(dlam, 0.0, sigma_b, xtol=tol))
-        record("limit", q, lam, K)
+        x, width = _root(lambda x: float(point(x)[3][n]), 0.0, ta[n], sigma_b, t_b[n], tol)
+        q, lam, K, _ = point(x)
+        record("limit", q, lam, K, width)
         if crossing:  # the eigenvalue that vanishes at the limit point
             ev = tr.spectrum(K)
             crossing.remove(min(crossing, key=lambda k: abs(ev[k])))
     for k in crossing:  # an eigenvalue changes sign without a load extremum
 
         def mu(x: float, k: int = k) -> float:
-            if x == 0 or x == sigma_b:
-                return float((ev_a if x == 0 else ev_b)[k])
             return float(tr.spectrum(point(x)[2])[k])
 
-        q, lam, K, _ = point(brentq(mu, 0.0, sigma_b, xtol=tol))
-        record("bifurcation", q, lam, K)
+        x, width = _root(mu, 0.0, ev_a[k], sigma_b, ev_b[k], tol)
+        q, lam, K, _ = point(x)
+        record("bifurcation", q, lam, K, width)
     for m in marks:
         if (la - m) * (l_b - m) < 0 or (l_b == m and la != m):
             guess = (qa + (m - la) / (l_b - la) * (q_b - qa), float(m))
