@@ -804,7 +804,8 @@ def rom_equilibrium_path(
     q_start : ndarray, shape (n,), optional
         Start state; default the load-controlled equilibrium at the start load
         (:func:`~components.structure.statics.static_equilibrium`: the stable
-        branch that the load picks).
+        branch that the load picks; the flat state when nothing loads a flat
+        panel).
     probe : (float, float)
         Displacement probe ``(x/Lp, y/Lp)``; default the paper's (0.75, 0.25).
     lam_marks : sequence of float
