@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import eigh
 
-from components.errors import SetupError
+from components.errors import ConvergenceError, SetupError
 from components.structure.builder import build_rom, calibrate
 from components.structure.forces import internal_force
 from components.structure.panel import AISI_4140, Panel, rc19_panel
@@ -15,6 +15,7 @@ from components.structure.statics import (
     critical_delta_T,
     initial_state,
     ritz_static_equilibrium,
+    solve_load_path,
     static_equilibrium,
     tangent_eigenvalues,
 )
@@ -274,3 +275,25 @@ def test_weak_pressure_initial_states_are_stable(rc19_rom_calibrated, dp):
         r = internal_force(rom, q, rom.tau(13.6)) + load
         assert np.linalg.norm(r) < 1e-8 * np.linalg.norm(rom.K1 @ q)
         assert tangent_eigenvalues(rom, 13.6, q)[0] > 0
+
+
+@pytest.mark.timeout(20)
+def test_load_path_stops_at_a_limit_load_without_snapping():
+    """A load path ending past a limit point (no snap size given) raises, it does not stall.
+
+    f(q) = q - 3 q^2 + 2 q^3 = 2 lam has its first limit point where
+    f'(q) = 1 - 6 q + 6 q^2 = 0, q* = (3 - sqrt 3) / 6, lam* = f(q*) / 2.
+    Alternating failed and successful steps once shrank the step without
+    bound here (an endless loop).
+    """
+    q_star = (3.0 - np.sqrt(3.0)) / 6.0
+    lam_star = 0.5 * (q_star - 3 * q_star**2 + 2 * q_star**3)
+
+    def fun(q, lam, tangent):
+        r = q - 3 * q**2 + 2 * q**3 - 2 * lam
+        return r, (np.array([[1 - 6 * q[0] + 6 * q[0] ** 2]]) if tangent else None)
+
+    with pytest.raises(ConvergenceError, match="limit point") as info:
+        solve_load_path(fun, np.zeros(1), 0.0, 0.0601406, 12)
+    reached = float(str(info.value).split("beyond load factor ")[1].split()[0])
+    assert lam_star - 2 * 0.0601406 / 12 / 2**8 <= reached <= lam_star

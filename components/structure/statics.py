@@ -181,6 +181,7 @@ def solve_load_path(
     q = np.array(q_start, dtype=float)
     lam = float(lam_start)
     dlam0 = dlam = (lam_end - lam_start) / int(load_steps)
+    dlam_min = abs(dlam0) * 0.5**max_halvings
     lo, big = _lowest_eigenvalue(fun(q, lam, True)[1])
     stable = lo > 1e-9 * big
     q_prev: np.ndarray | None = None
@@ -198,7 +199,7 @@ def solve_load_path(
         if ok and stable:
             lo, big = _lowest_eigenvalue(fun(q_new, target, True)[1])
             if lo <= 1e-9 * big:
-                if abs(target - lam) > abs(dlam0) * 0.5**max_halvings * 1.000001:
+                if abs(target - lam) > dlam_min * 1.000001:
                     ok = False  # jumped off the stable path: take a shorter step
                     rel = 0.0
                 else:
@@ -225,13 +226,16 @@ def solve_load_path(
             dlam = min(abs(2.0 * dlam), abs(dlam0)) * np.sign(dlam0)
             continue
         halvings += 1
-        if halvings > max_halvings:
+        # the floor on |dlam| holds across successes too: alternating failures
+        # and successes must not shrink the step without bound (it would stall
+        # on a limit load with steps below the round-off of lam)
+        if halvings > max_halvings or abs(dlam) <= dlam_min * (1.0 + 1e-9):
             raise ConvergenceError(
                 f"static equilibrium: Newton failed beyond load factor {lam:.6g} "
                 f"(towards {lam_end:g}); a limit point (snap-through) or a singular tangent",
                 residual=float(rel),
             )
-        dlam *= 0.5
+        dlam = max(0.5 * abs(dlam), dlam_min) * np.sign(dlam0)
     return q
 
 
