@@ -860,11 +860,22 @@ class BatchStep:
             if st == RK_ERR_NONFINITE:
                 raise NonFiniteError(text, **kw)
             raise SimulationError(f"ROM kernel error {st}: {text}", **kw)
-        outs = []
+        # each member's outputs (rs_outputs, as in its step) straight into row b
+        # of one fresh array; the fields are its column blocks, (B, ...)
+        out = np.empty((len(members), members[0]._surface.out.size))
         for b, (m, integ) in enumerate(zip(members, integs, strict=True)):
             integ.state_buffer[:] = self.state[:, b]
             integ.last_iterations = int(self.iterations[b])
             integ.t = float(t) + integ.dt
             integ.n_steps += 1
-            outs.append(m._outputs())
-        return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+            surface = m._surface
+            surface.outputs()
+            out[b] = surface.out
+        sw, sx, st_, sq, sv = members[0]._slices
+        return {
+            "w": out[:, sw],
+            "dwdx": out[:, sx],
+            "dwdt": out[:, st_],
+            "q": out[:, sq],
+            "qdot": out[:, sv],
+        }
