@@ -122,6 +122,75 @@ class Schedule:
         }
 
 
+SHM_MIN_BYTES = 1 << 16
+"""Step messages at least this large (ensembles: B x 3 x 861 doubles) are
+copied once into a zenoh shared-memory buffer and put from there. Zenoh
+hands a shared-memory buffer to a peer on the same host that negotiated shared
+memory, and sends its bytes like any payload to one that did not (another
+language, another host, ``transport/shared_memory/enabled = false``), so the
+wire protocol does not change. Smaller messages go through zenoh's own
+shared-memory transport optimization (on by default for messages of 3 kB and
+more); for large ones the explicit buffer saves a copy and an allocation of
+the message per put (the bare ping-pong of an ensemble of 64, 1.3 MB out and
+0.44 MB back: about 670 -> 510 us per round trip)."""
+
+
+class StepPublisher:
+    """The publisher of a component's step messages (express, blocking).
+
+    :meth:`put` sends a message of at least :data:`SHM_MIN_BYTES` through a
+    shared-memory buffer when one can be allocated (never blocking for it),
+    anything else as is.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key : str
+        Key expression to publish on.
+    shm : bool
+        Use shared-memory buffers for large messages.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, *, shm: bool = True) -> None:
+        self.publisher = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._shm = shm
+        self._provider: Any = None
+        self._pool = 0
+        self._policy: Any = None
+
+    def put(self, msg: bytes | bytearray) -> None:
+        """Publish ``msg`` (copied before this returns: the caller may reuse it)."""
+        n = len(msg)
+        if self._shm and n >= SHM_MIN_BYTES:
+            buf = self._alloc(n)
+            if buf is not None:
+                buf[:] = msg
+                self.publisher.put(buf)
+                return
+        self.publisher.put(msg)
+
+    def _alloc(self, n: int) -> Any:
+        try:
+            if self._provider is None or 4 * n > self._pool:
+                from zenoh import shm
+
+                # a few messages in flight: the receivers drop theirs at once
+                self._pool = max(16 << 20, 8 * n)
+                self._provider = shm.ShmProvider.default_backend(self._pool)
+                self._policy = shm.GarbageCollect()
+            return self._provider.alloc(n, policy=self._policy)
+        except Exception as exc:  # no shared memory here (or the pool is full): plain put
+            if self._provider is None:
+                log.info("no zenoh shared memory (%s); step messages are put as bytes", exc)
+                self._shm = False
+            return None
+
+    def undeclare(self) -> None:
+        self.publisher.undeclare()
+
+
 class _Abort(Exception):
     """The current schedule must end (peer gone, abort call)."""
 
@@ -171,11 +240,7 @@ class ComponentHost:
         self._writer: wire.StepWriter | None = None  # the layout of the last step message
         self._in_key = keys.fields(run_id, upstream)
         self._data = session.declare_subscriber(self._in_key)
-        self._pub = session.declare_publisher(
-            keys.fields(run_id, name),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            express=True,
-        )
+        self._pub = StepPublisher(session, keys.fields(run_id, name))
         self._records = session.declare_publisher(
             keys.record(run_id, name), congestion_control=zenoh.CongestionControl.BLOCK
         )
