@@ -5,18 +5,27 @@
 All figures come from one run on this machine, loopback only:
 
 * ``floor``: a bare zenoh ping-pong between two Python processes, same session
-  settings (``open_session``: zenoh runtime threads included) and publisher
-  options as the transport, blocking ``recv()`` on both sides, with payloads of exactly
-  the sizes of a distributed RC-19 step (the structure's fields message out,
-  the fluid's pressure message back). No encoding, no physics: the floor.
+  settings (``open_session``: zenoh runtime threads and zenoh's default shared
+  memory included) and the same publisher as the transport
+  (:class:`~orchestrator.transport.host.StepPublisher`: express, blocking,
+  explicit shared memory for messages of 64 kB and more), blocking ``recv()``
+  and ``to_bytes()`` on both sides, with payloads of exactly the sizes of a
+  distributed RC-19 step (the structure's fields message out, the fluid's
+  pressure message back). No encoding, no physics: the floor. ``floor, zenoh
+  shm off`` is the same with ``transport/shared_memory/enabled = false`` on
+  both sides (what a peer without shared memory gets).
 * ``distributed``: per-step wall time of the RC-19 case with both components
   spawned (one round trip per step: structure -> fluid -> structure; the
-  orchestrator only takes batched records). Target: <= 1.3 x floor.
+  orchestrator only takes batched records). Target: <= 1.3 x floor. The
+  ``lower bound`` line is (floor + in-process step) / floor: the structure's
+  and the fluid's steps are both on the critical path of every round trip.
 * ``run_distributed``: the same through the whole ``panel-cosim run`` path
-  (recorder, probes), loop time per step.
+  (recorder, probes), loop time per step, and the orchestrator's CPU per step.
 * ``in-process``: the same steps in one process, for scale.
 * ``ensemble B``: per case-step cost with B cases per exchange (B = 1, 8, 64),
-  same processes, stacked payloads. Target at 64: <= 15 us.
+  same processes, stacked payloads. Target at 64: <= 15 us. Under it: the
+  ping-pong floor of the B-case payloads and the same batched steps in one
+  process, per case-step (their sum bounds the ensemble from below).
 * ``cpu``: CPU time per round trip / step of each process (all its threads,
   zenoh's included), over the same interleaved blocks: where the time goes
   when the cores are saturated.
@@ -39,16 +48,18 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.transport import wire  # noqa: E402
+from orchestrator.transport.host import StepPublisher  # noqa: E402
 from orchestrator.transport.session import (  # noqa: E402
+    SessionSettings,
     free_tcp_port,
     loopback_endpoint,
     open_session,
@@ -97,14 +108,21 @@ def _factory() -> str | None:
 # -- the floor: bare ping-pong ------------------------------------------------------
 
 
-def _echo(listen: str, connect: str, reply_size: int) -> None:
+def _settings(listen: list[str], connect: list[str], zenoh_shm: bool) -> SessionSettings:
+    """The transport's loopback peer settings; ``zenoh_shm=False`` turns zenoh's
+    shared memory off (``transport/shared_memory/enabled``)."""
+    s = peer_settings(listen, connect)
+    if zenoh_shm:
+        return s
+    return replace(s, extra={"transport/shared_memory/enabled": False})
+
+
+def _echo(listen: str, connect: str, reply_size: int, zenoh_shm: bool) -> None:
     """Child side of the ping-pong: answer every message with ``reply_size`` bytes."""
-    s = open_session(peer_settings([listen], [connect]))
-    pub = s.declare_publisher(
-        "bench/pong", congestion_control=zenoh.CongestionControl.BLOCK, express=True
-    )
+    s = open_session(_settings([listen], [connect], zenoh_shm))
+    pub = StepPublisher(s, "bench/pong")
     sub = s.declare_subscriber("bench/ping")
-    reply = bytes(reply_size)
+    reply = bytearray(reply_size)
     while True:
         b = sub.recv().payload.to_bytes()
         if len(b) == 1:
@@ -114,17 +132,21 @@ def _echo(listen: str, connect: str, reply_size: int) -> None:
 
 
 class PingPong:
-    def __init__(self, out_size: int, back_size: int) -> None:
+    """A bare ping-pong with another Python process: the transport's session
+    settings and publisher (:class:`~orchestrator.transport.host.StepPublisher`:
+    express, blocking, shared memory for large messages as the components use
+    it), ``recv()`` and ``to_bytes()`` of each message, no encoding, no physics."""
+
+    def __init__(self, out_size: int, back_size: int, *, zenoh_shm: bool = True) -> None:
         me, other = loopback_endpoint(free_tcp_port()), loopback_endpoint(free_tcp_port())
-        self.s = open_session(peer_settings([me], []))
-        self.pub = self.s.declare_publisher(
-            "bench/ping", congestion_control=zenoh.CongestionControl.BLOCK, express=True
-        )
+        self.s = open_session(_settings([me], [], zenoh_shm))
+        self.pub = StepPublisher(self.s, "bench/ping")
         self.sub = self.s.declare_subscriber("bench/pong")
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--echo", other, me, str(back_size)], cwd=ROOT
+            [sys.executable, __file__, "--echo", other, me, str(back_size), str(int(zenoh_shm))],
+            cwd=ROOT,
         )
-        self.payload = bytes(out_size)
+        self.payload = bytearray(out_size)
         # ping until the first pong: both sides then know each other's subscriber
         deadline = time.monotonic() + 30
         while self.sub.try_recv() is None:
@@ -141,7 +163,7 @@ class PingPong:
         t0 = time.perf_counter()
         for _ in range(n):
             self.pub.put(self.payload)
-            self.sub.recv()
+            self.sub.recv().payload.to_bytes()
         return (time.perf_counter() - t0) / n
 
     def close(self) -> None:
@@ -168,17 +190,15 @@ def _case(steps: int, tmp: Path):
     )
 
 
-def _message_sizes(case) -> tuple[int, int]:
+def _message_sizes(b: int = 0) -> tuple[int, int]:
+    """Bytes of the structure's and the fluid's step messages (``b`` > 0: an
+    ensemble of ``b`` cases, fields (b, N))."""
     rng = np.random.default_rng(0)
-    kin = {k: rng.standard_normal(N_NODES) for k in ("w", "dwdx", "dwdt")}
-    kin |= {k: rng.standard_normal(N_MODES) for k in ("q", "qdot")}
-    kin = {k: kin[k] for k in ("w", "dwdx", "dwdt")}  # what the structure sends per step
+    lead = (b,) if b else ()
+    kin = {k: rng.standard_normal((*lead, N_NODES)) for k in ("w", "dwdx", "dwdt")}
     out = len(wire.encode("0" * 32, "fields", "structure", 12345, 0.12345, fields=kin))
-    back = len(
-        wire.encode(
-            "0" * 32, "fields", "fluid", 12345, 0.12345, fields={"p": rng.standard_normal(N_NODES)}
-        )
-    )
+    p = {"p": rng.standard_normal((*lead, N_NODES))}
+    back = len(wire.encode("0" * 32, "fields", "fluid", 12345, 0.12345, fields=p))
     return out, back
 
 
@@ -248,6 +268,32 @@ def _in_process(case, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def _in_process_ensemble(case, b: int, steps: int) -> float:
+    """Seconds per exchange of ``b`` cases stepped in one process as the
+    component processes step them (members on one ROM, batched steps)."""
+    from orchestrator.assembly import fluid_setup, make_component, make_rom, structure_setup
+    from orchestrator.transport.ensemble import Ensemble
+
+    rom = make_rom(case)
+    structure = Ensemble([make_component(case, "structure", rom=rom) for _ in range(b)])
+    fluid = Ensemble([make_component(case, "fluid") for _ in range(b)])
+    static = fluid.initialize({"members": [fluid_setup(case, rom.nodes)] * b})
+    one = {k: v[0] for k, v in static.items()}
+    kin = structure.initialize({"members": [structure_setup(case, one, rom.n_modes)] * b})
+    dt = case.time.dt
+
+    def run(k0: int, n: int) -> None:
+        nonlocal kin
+        for k in range(k0, k0 + n):
+            p = fluid.step(k * dt, dt, {n: kin[n] for n in ("w", "dwdx", "dwdt")})
+            kin = structure.step(k * dt, dt, p)
+
+    run(0, 100)
+    t0 = time.perf_counter()
+    run(100, steps)
+    return (time.perf_counter() - t0) / steps
+
+
 def _detection(case, factory: str | None, sig: signal.Signals) -> float:
     """Seconds from signalling the fluid to the orchestrator's fault."""
     from components.errors import ComponentDiedError
@@ -278,10 +324,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000, help="steps per timed block")
     ap.add_argument("--repeat", type=int, default=12, help="interleaved floor/run block pairs")
-    ap.add_argument("--echo", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--echo", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
-        _echo(args.echo[0], args.echo[1], int(args.echo[2]))
+        _echo(args.echo[0], args.echo[1], int(args.echo[2]), args.echo[3] == "1")
         return
     import logging
 
@@ -290,12 +336,13 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-transport-"))
     steps = args.steps
     case = _case(steps * (args.repeat + 1) + 1000, tmp)
-    out_size, back_size = _message_sizes(case)
+    out_size, back_size = _message_sizes()
     print(f"payloads: structure -> fluid {out_size} B, fluid -> structure {back_size} B")
 
     pp = PingPong(out_size, back_size)
+    pp_off = PingPong(out_size, back_size, zenoh_shm=False)
     dist = Distributed(case, factory, segment=steps)
-    floor, per_step = [], []
+    floor, floor_off, per_step = [], [], []
     me = os.getpid()
     floor_cpu = CpuMeter({"ping": me, "echo": pp.proc.pid})
     dist_cpu = CpuMeter(
@@ -304,18 +351,25 @@ def main() -> None:
     )
     try:
         dist.block(steps)  # warm-up
-        for _ in range(args.repeat):  # short interleaved pairs: both see the same load
+        for _ in range(args.repeat):  # short interleaved blocks: all see the same load
             floor.append(floor_cpu.block(pp.block, steps))
             per_step.append(dist_cpu.block(dist.block, steps))
+            floor_off.append(pp_off.block(steps))
     finally:
         dist.close()
         pp.close()
-    f, d = min(floor), min(per_step)
+        pp_off.close()
+    f, d, f_off = min(floor), min(per_step), min(floor_off)
     ratios = sorted(x / y for x, y in zip(per_step, floor, strict=True))
+    ratios_off = sorted(x / y for x, y in zip(per_step, floor_off, strict=True))
     median = float(np.median(ratios))
     print(
         f"floor (bare zenoh ping-pong)   {f * 1e6:8.1f} us/round trip  (best; median "
-        f"{np.median(floor) * 1e6:.0f})"
+        f"{np.median(floor) * 1e6:.0f}; zenoh shared memory on, as in the transport)"
+    )
+    print(
+        f"floor, zenoh shm off           {f_off * 1e6:8.1f} us/round trip  (best; median "
+        f"{np.median(floor_off) * 1e6:.0f}; transport/shared_memory/enabled = false)"
     )
     print(
         f"distributed RC-19 step         {d * 1e6:8.1f} us/step        (best; median "
@@ -325,37 +379,62 @@ def main() -> None:
         f"ratio distributed / floor      {median:8.2f}   median of {len(ratios)} interleaved "
         f"pairs (best pair {ratios[0]:.2f}; best/best {d / f:.2f}); target <= 1.3"
     )
+    print(
+        f"ratio against the shm-off floor {float(np.median(ratios_off)):7.2f}   (median; "
+        f"best/best {d / f_off:.2f})"
+    )
     print(f"  excess over the floor        {(d - f) * 1e6:8.1f} us/step (compute + envelopes)")
     print(
         f"cpu per round trip, floor      {floor_cpu.line()} (all threads; {os.cpu_count()} cores)"
     )
     print(f"cpu per step, distributed      {dist_cpu.line()}")
+    local = _in_process(case, 3000)
+    print(f"in-process RC-19 step          {local * 1e6:8.1f} us/step")
+    print(
+        f"  lower bound of the ratio     {(f + local) / f:8.2f}   (best floor + in-process step) / "
+        f"best floor: both components' steps are on the critical path of every round trip; "
+        f"{(np.median(floor) + local) / np.median(floor):.2f} with the median floor"
+    )
     from orchestrator.transport.distributed import run_distributed
 
     n_full = 10000  # long enough to amortize the schedule start and the warm-up
+    cpu0 = _cpu_s(me)
     full = run_distributed(_case(n_full, tmp), tmp / "full-run", factory=factory)
+    orch = (_cpu_s(me) - cpu0) / n_full
     per = full.summary["wall_seconds"] / n_full
     print(
         f"run_distributed (with recorder) {per * 1e6:7.1f} us/step        "
         f"(the panel-cosim run path, {n_full} steps, loop time)"
     )
-    try:
-        local = _in_process(case, 3000)
-        print(f"in-process RC-19 step          {local * 1e6:8.1f} us/step")
-    except Exception as exc:  # noqa: BLE001 - the in-process figure is only for scale
-        print(f"in-process RC-19 step          n/a ({exc})")
+    print(
+        f"  orchestrator cpu per step    {orch * 1e6:8.1f} us (recorder, probes, HDF5, the run "
+        f"loop; {dist_cpu.total['orchestrator'] / max(dist_cpu.steps, 1) * 1e6:.0f} us in the "
+        "distributed blocks)"
+    )
 
     for b in (1, 8, 64):
         n = max(200, min(3000, 40000 // b))
-        ens = Distributed(_case(3 * n + 400, tmp), factory, ensemble=b)
+        bcase = _case(3 * n + 400, tmp)
+        ens = Distributed(bcase, factory, ensemble=b)
         try:
             ens.block(200)
             best = min(ens.block(n) for _ in range(2))
         finally:
             ens.close()
+        epp = PingPong(*_message_sizes(b))
+        try:
+            ef = min(epp.block(n) for _ in range(2))
+        finally:
+            epp.close()
+        ip = _in_process_ensemble(bcase, b, n)
         print(
             f"ensemble B = {b:2d}                 {best * 1e6 / b:8.1f} us/case-step  "
             f"({best * 1e6:.0f} us/exchange){'   (target <= 15 at 64)' if b == 64 else ''}"
+        )
+        print(
+            f"  floor {ef * 1e6 / b:6.1f} + in-process batched step {ip * 1e6 / b:6.1f} = "
+            f"{(ef + ip) * 1e6 / b:6.1f} us/case-step (ping-pong of the B = {b} payloads, best; "
+            "the same steps in one process)"
         )
 
     long = _case(400_000, tmp)
