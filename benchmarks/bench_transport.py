@@ -268,6 +268,36 @@ def _in_process(case, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def _recorder_cost(case, tmp: Path, steps: int) -> float:
+    """Seconds per step of the orchestrator's recorder alone (the RC-19 rows of a
+    distributed run: append per step, flushes every ``flush_every`` rows)."""
+    from orchestrator.assembly import make_rom
+    from orchestrator.probes import ProbeSet
+    from orchestrator.recorder import Recorder
+
+    rom = make_rom(case)
+    probes = ProbeSet.from_rom(
+        rom, {"displacement": case.probes.displacement, "velocity": case.probes.velocity}
+    )
+    rng = np.random.default_rng(0)
+    q, qdot = rng.standard_normal((2, rom.n_modes)) * 1e-4
+    rec = Recorder.create(
+        tmp / "recorder-cost.h5",
+        probes=probes,
+        case_text=case.source_text,
+        dt=case.time.dt,
+        flush_every=case.output.flush_every,
+    )
+    try:
+        t0 = time.perf_counter()
+        for k in range(steps):
+            rec.append((k + 1) * case.time.dt, q, qdot)
+        rec.flush()
+        return (time.perf_counter() - t0) / steps
+    finally:
+        rec.close(status="completed")
+
+
 def _in_process_ensemble(case, b: int, steps: int) -> float:
     """Seconds per exchange of ``b`` cases stepped in one process as the
     component processes step them (members on one ROM, batched steps)."""
@@ -335,7 +365,7 @@ def main() -> None:
     factory = _factory()
     tmp = Path(tempfile.mkdtemp(prefix="bench-transport-"))
     steps = args.steps
-    case = _case(steps * (args.repeat + 1) + 1000, tmp)
+    case = _case(steps * (args.repeat + 3) + 1000, tmp)
     out_size, back_size = _message_sizes()
     print(f"payloads: structure -> fluid {out_size} B, fluid -> structure {back_size} B")
 
@@ -356,7 +386,6 @@ def main() -> None:
             per_step.append(dist_cpu.block(dist.block, steps))
             floor_off.append(pp_off.block(steps))
     finally:
-        dist.close()
         pp.close()
         pp_off.close()
     f, d, f_off = min(floor), min(per_step), min(floor_off)
@@ -398,18 +427,22 @@ def main() -> None:
     from orchestrator.transport.distributed import run_distributed
 
     n_full = 10000  # long enough to amortize the schedule start and the warm-up
-    cpu0 = _cpu_s(me)
-    full = run_distributed(_case(n_full, tmp), tmp / "full-run", factory=factory)
-    orch = (_cpu_s(me) - cpu0) / n_full
+    try:  # the same load for both: distributed blocks right before and after the run
+        around = [dist.block(steps)]
+        full = run_distributed(_case(n_full, tmp), tmp / "full-run", factory=factory)
+        around.append(dist.block(steps))
+    finally:
+        dist.close()
     per = full.summary["wall_seconds"] / n_full
     print(
         f"run_distributed (with recorder) {per * 1e6:7.1f} us/step        "
-        f"(the panel-cosim run path, {n_full} steps, loop time)"
+        f"(the panel-cosim run path, {n_full} steps, loop time; distributed blocks just "
+        f"before and after: {around[0] * 1e6:.0f}, {around[1] * 1e6:.0f})"
     )
+    rec = _recorder_cost(case, tmp, n_full)
     print(
-        f"  orchestrator cpu per step    {orch * 1e6:8.1f} us (recorder, probes, HDF5, the run "
-        f"loop; {dist_cpu.total['orchestrator'] / max(dist_cpu.steps, 1) * 1e6:.0f} us in the "
-        "distributed blocks)"
+        f"  recorder per step            {rec * 1e6:8.1f} us (append + flushes with probes, "
+        "in the orchestrator, off the data path)"
     )
 
     for b in (1, 8, 64):
