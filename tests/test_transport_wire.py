@@ -82,8 +82,15 @@ def _raw(**over: object) -> bytes:
 
 
 def test_wrong_schema_version_is_rejected() -> None:
-    with pytest.raises(ProtocolError, match=r"schema version 2 != 1"):
+    with pytest.raises(ProtocolError, match=r"schema version 3 != 1"):
+        wire.decode(_raw(v=3), run_id=RUN)
+    with pytest.raises(ProtocolError, match=r"schema version 1.0 != 1"):
+        wire.decode(_raw(v=1.0), run_id=RUN)
+    # version 2 is a grouped step message: its group is required
+    with pytest.raises(ProtocolError, match=r"group None is not a non-negative integer"):
         wire.decode(_raw(v=2), run_id=RUN)
+    with pytest.raises(ProtocolError, match=r"group -1 is not a non-negative integer"):
+        wire.decode(_raw(v=2, group=-1), run_id=RUN)
     with pytest.raises(ProtocolError, match="schema version None"):
         m = msgpack.unpackb(_raw())
         del m["v"]
@@ -249,3 +256,31 @@ def test_a_put_bytearray_is_copied_so_the_writer_may_reuse_its_buffer() -> None:
     finally:
         s1.close()
         s2.close()
+
+
+def test_grouped_step_messages_carry_their_group_and_are_checked_by_it() -> None:
+    f = {"p": np.random.default_rng(3).standard_normal((2, 861))}
+    msg = bytes(wire.StepWriter(RUN, "fluid", {"p": (2, 861)}, group=1).write(7, 7e-5, f))
+    env = wire.decode(msg, run_id=RUN)
+    assert (env.step, env.group, env.t) == (7, 1, 7e-5)
+    assert env.fields["p"].tobytes() == f["p"].tobytes()
+    same = wire.decode(wire.encode(RUN, "fields", "fluid", 7, 7e-5, fields=f, group=1), run_id=RUN)
+    assert (same.step, same.group) == (7, 1)
+    assert (
+        wire.decode(wire.encode(RUN, "fields", "fluid", 7, 7e-5, fields=f), run_id=RUN).group == 0
+    )
+    # the fast reader takes only its own group (fixed layout and parsed alike)
+    own = wire.StepReader(RUN, "fluid", {"p": (2, 861)}, group=1)
+    other = wire.StepReader(RUN, "fluid", {"p": (2, 861)}, group=0)
+    ungrouped = wire.StepReader(RUN, "fluid", {"p": (2, 861)})
+    reordered = msgpack.packb(dict(reversed(msgpack.unpackb(msg).items())), use_bin_type=True)
+    for m in (msg, reordered):
+        assert own.read(m, 7)["p"].tobytes() == f["p"].tobytes()
+        assert own.read(m, 8) is None
+        assert other.read(m, 7) is None and ungrouped.read(m, 7) is None
+    # and the slow path names the mismatch
+    with pytest.raises(ProtocolError, match=r"group 1 from 'fluid' at step 7 != 0 \(expected\)"):
+        wire.check_fields(env, {"p": (2, 861)}, step=7, group=0)
+    with pytest.raises(ProtocolError, match=r"'p' from 'fluid' at step 7 group 1: shape"):
+        wire.check_fields(env, {"p": (3, 861)}, step=7, group=1)
+    wire.check_fields(env, {"p": (2, 861)}, step=7, group=1)

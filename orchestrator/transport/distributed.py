@@ -425,10 +425,12 @@ class Cluster:
         dt: float,
         shapes: Mapping[str, Mapping[str, tuple[int, ...]]],
         record: tuple[str, ...] = RECORD,
+        groups: tuple[int, ...] = (),
     ) -> None:
         """Hand the loose-scheme schedule of steps ``k0 .. k0 + n_steps - 1`` to both
         components: the fluid (follower) first, so it listens before the
-        structure (leader) publishes step ``k0``."""
+        structure (leader) publishes step ``k0``. ``groups``: the sizes of the
+        groups a pipelined ensemble is split into (see :class:`Schedule`)."""
         fluid, structure = self.handles["fluid"], self.handles["structure"]
         self._final_seen = False
         self._last_progress = time.monotonic()
@@ -436,12 +438,25 @@ class Cluster:
         self._last_step = k0  # steps before k0 are done (a resumed run starts later)
         fluid.run(
             Schedule(
-                k0, n_steps, dt, FOLLOWER, dict(shapes["fluid"]), send=STRUCTURE_READS
+                k0,
+                n_steps,
+                dt,
+                FOLLOWER,
+                dict(shapes["fluid"]),
+                send=STRUCTURE_READS,
+                groups=tuple(groups),
             ).to_wire()
         )
         structure.run(
             Schedule(
-                k0, n_steps, dt, LEADER, dict(shapes["structure"]), record=record, send=FLUID_READS
+                k0,
+                n_steps,
+                dt,
+                LEADER,
+                dict(shapes["structure"]),
+                record=record,
+                send=FLUID_READS,
+                groups=tuple(groups),
             ).to_wire()
         )
 
@@ -688,17 +703,28 @@ class StreamingLooseScheme(CouplingScheme):
         Last step index (exclusive) of the run.
     segment : int
         Steps per schedule (the checkpoint interval; 0 = the whole run).
+    groups : tuple of int
+        Ensembles: the sizes of the groups of members in flight at once (a
+        pipeline; see :class:`~orchestrator.transport.host.Schedule`); empty:
+        one message per exchange. Every schedule ends with all groups at the
+        same step, so checkpoints and results are those of an unsplit run.
     """
 
     name = "loose"
 
     def __init__(
-        self, cluster: Cluster, kinematics: Fields, n_steps: int, segment: int = 0
+        self,
+        cluster: Cluster,
+        kinematics: Fields,
+        n_steps: int,
+        segment: int = 0,
+        groups: tuple[int, ...] = (),
     ) -> None:
         super().__init__(kinematics)
         self.cluster = cluster
         self.n_steps = int(n_steps)
         self.segment = int(segment)
+        self.groups = tuple(int(g) for g in groups)
         self._segment_end: int | None = None
         self._step = 0
         s = cluster.handles["structure"].describe()
@@ -746,7 +772,7 @@ class StreamingLooseScheme(CouplingScheme):
                 if self.segment <= 0
                 else min(self.n_steps, (k // self.segment + 1) * self.segment)
             )
-            self.cluster.start_schedule(k, end - k, dt, self._shapes)
+            self.cluster.start_schedule(k, end - k, dt, self._shapes, groups=self.groups)
             self._segment_end = end
         return self.cluster.next_outputs(k + 1, dt, self._expect)
 

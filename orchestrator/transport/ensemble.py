@@ -32,13 +32,24 @@ class Ensemble:
     ----------
     members : sequence of Component
         One component per case, all of the same kind (same description).
+    first : int
+        Index of ``members[0]`` in the whole ensemble when this is one of its
+        groups (:meth:`group`), for error messages.
     """
 
-    def __init__(self, members: Sequence[Component]) -> None:
+    def __init__(self, members: Sequence[Component], *, first: int = 0) -> None:
         if not members:
             raise ValueError("an ensemble needs at least one member")
         self.members = list(members)
+        self.first = first
         self._batch = getattr(type(self.members[0]), "step_batch", None)
+
+    def group(self, start: int, stop: int) -> Ensemble:
+        """Members ``start .. stop - 1`` as an ensemble of their own (the same
+        member objects: stepping the group steps them), for a pipelined schedule."""
+        if not 0 <= start < stop <= self.size:
+            raise ProtocolError(f"ensemble group {start}:{stop} is not within 0:{self.size}")
+        return Ensemble(self.members[start:stop], first=self.first + start)
 
     @property
     def size(self) -> int:
@@ -82,7 +93,7 @@ class Ensemble:
             try:
                 outs.append(m.step(t, dt, {k: v[b] for k, v in inputs.items()}))
             except SimulationError as exc:
-                exc.args = (f"ensemble member {b}: {exc}",)
+                exc.args = (f"ensemble member {self.first + b}: {exc}",)
                 raise
         return _stack(outs)
 
@@ -137,8 +148,37 @@ def check_ensemble(cases: Sequence[Any]) -> None:
         dirs.add(d)
 
 
+PIPELINE_MIN_SIZE = 16
+"""Smallest ensemble that :func:`run_ensemble` pipelines by default (two groups
+in flight): below it the per-message costs of a second group outweigh the
+overlap of the two processes' steps."""
+
+
+def group_sizes(size: int, groups: int) -> tuple[int, ...]:
+    """Sizes of ``groups`` consecutive groups of an ensemble of ``size`` members,
+    as even as possible (the first ones one larger); ``()`` for one group.
+
+    Raises
+    ------
+    SetupError
+        ``groups`` not in ``1 .. size``.
+    """
+    from components.errors import SetupError
+
+    if not 1 <= groups <= size:
+        raise SetupError("ensemble.groups", f"{groups} must be between 1 and the {size} cases")
+    if groups == 1:
+        return ()
+    q, r = divmod(size, groups)
+    return tuple(q + (g < r) for g in range(groups))
+
+
 def run_ensemble(
-    cases: Sequence[Any], *, run_id: str | None = None, factory: str | None = None
+    cases: Sequence[Any],
+    *,
+    run_id: str | None = None,
+    factory: str | None = None,
+    groups: int | None = None,
 ) -> list[Any]:
     """Run several cases in lock-step through one structure and one fluid process.
 
@@ -155,6 +195,11 @@ def run_ensemble(
         Overrides ``[transport] run_id``.
     factory : str, optional
         ``module:function`` for the spawned processes' components.
+    groups : int, optional
+        Split the cases into this many groups in flight at once (a pipeline:
+        the structure steps one group while the fluid computes another; see
+        :class:`~orchestrator.transport.host.Schedule`). Results do not depend
+        on it. Default: 2 from :data:`PIPELINE_MIN_SIZE` cases on, else 1.
 
     Returns
     -------
@@ -182,6 +227,9 @@ def run_ensemble(
     check_ensemble(cases)
     base = cases[0]
     b_size = len(cases)
+    if groups is None:
+        groups = 2 if b_size >= PIPELINE_MIN_SIZE else 1
+    sizes = group_sizes(b_size, int(groups))
     t_setup = _time.perf_counter()
     cluster = Cluster(base, run_id=run_id, factory=factory)
     recs: list[Any] = []
@@ -198,7 +246,7 @@ def run_ensemble(
         ]
         kin0 = structure.initialize({"members": setups})
         dt, n = base.time.dt, base.time.n_steps
-        scheme = StreamingLooseScheme(cluster, kin0, n, 0)
+        scheme = StreamingLooseScheme(cluster, kin0, n, 0, groups=sizes)
         probes = ProbeSet.from_rom(
             rom, {"displacement": base.probes.displacement, "velocity": base.probes.velocity}
         )

@@ -76,6 +76,13 @@ class Schedule:
         Longest wall time a step waits in a batch, in s.
     send : tuple of str
         Outputs published each step (what the other side reads); empty: all.
+    groups : tuple of int
+        Pipelined ensemble: the sizes of the consecutive groups of members the
+        B cases are split into (summing to B; ``reads`` keep the whole
+        ensemble's shapes). Each step then goes group by group, each group's
+        fields in a message of its own (version 2, with ``group``), so one
+        component steps a group while the other computes the previous one.
+        Empty: the whole ensemble (or the single component) in one message.
     """
 
     k0: int
@@ -87,6 +94,7 @@ class Schedule:
     record_max: int = 512
     record_interval_s: float = 0.02
     send: tuple[str, ...] = ()
+    groups: tuple[int, ...] = ()
 
     @classmethod
     def from_wire(cls, m: Mapping[str, Any]) -> Schedule:
@@ -101,11 +109,14 @@ class Schedule:
                 record_max=int(m.get("record_max", 512)),
                 record_interval_s=float(m.get("record_interval_s", 0.02)),
                 send=tuple(str(x) for x in m.get("send", ())),
+                groups=tuple(int(x) for x in m.get("groups", ())),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ProtocolError(f"malformed schedule {m!r}: {exc}") from None
         if s.role not in (LEADER, FOLLOWER) or s.n_steps < 0 or s.k0 < 0 or not s.dt > 0:
             raise ProtocolError(f"invalid schedule {m!r}")
+        if any(g <= 0 for g in s.groups):
+            raise ProtocolError(f"schedule groups {list(s.groups)}: sizes must be positive")
         return s
 
     def to_wire(self) -> dict[str, Any]:
@@ -119,6 +130,7 @@ class Schedule:
             "record_max": self.record_max,
             "record_interval_s": self.record_interval_s,
             "send": list(self.send),
+            "groups": list(self.groups),
         }
 
 
@@ -235,9 +247,12 @@ class ComponentHost:
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
         self._orchestrator_seen = False
-        self._published_step: int | None = None
+        # (step, groups) of the last outputs published as a whole step
+        self._published: tuple[int, tuple[int, ...]] | None = None
         self._last_outputs: Fields | None = None
-        self._writer: wire.StepWriter | None = None  # the layout of the last step message
+        # the layout of the last step message, per group (None: no groups)
+        self._writers: dict[int | None, wire.StepWriter] = {}
+        self._step_now = 0  # the step the schedule is at, for its log lines
         self._in_key = keys.fields(run_id, upstream)
         self._data = session.declare_subscriber(self._in_key)
         self._pub = StepPublisher(session, keys.fields(run_id, name))
@@ -412,7 +427,7 @@ class ComponentHost:
 
     def _reset_stream(self, outputs: Mapping[str, np.ndarray] | None = None) -> None:
         """A new state: nothing of it published yet; drop leftovers of the old one."""
-        self._published_step = None
+        self._published = None
         if outputs is not None:
             self._last_outputs = {k: np.asarray(v) for k, v in outputs.items()}
         while self._data.try_recv() is not None:
@@ -436,8 +451,10 @@ class ComponentHost:
         reads: Mapping[str, tuple[int, ...]],
         fast: wire.StepReader | None = None,
         payload: bytes | None = None,
+        group: int = 0,
     ) -> dict[str, np.ndarray]:
-        """The upstream outputs of step ``k``; rejected messages are reported and skipped.
+        """The upstream outputs of step ``k`` (of ``group``, in a pipelined schedule);
+        rejected messages are reported and skipped.
 
         ``payload``: a message already received (that ``fast`` did not accept).
         """
@@ -452,12 +469,19 @@ class ComponentHost:
                 env = wire.decode(payload, run_id=self.run_id, kinds=("fields", "fault"))
                 if env.kind == "fault":
                     raise _Abort(str(env.body))
-                if env.step < k and env.sender == self.upstream:
-                    log.debug("%s: dropped stale step %d (waiting for %d)", self.name, env.step, k)
+                if (env.step, env.group) < (k, group) and env.sender == self.upstream:
+                    log.debug(
+                        "%s: dropped stale step %d group %d (waiting for %d group %d)",
+                        self.name,
+                        env.step,
+                        env.group,
+                        k,
+                        group,
+                    )
                     continue
                 if env.sender != self.upstream:
                     raise ProtocolError(f"sender {env.sender!r} != {self.upstream!r} (expected)")
-                wire.check_fields(env, reads, step=k)
+                wire.check_fields(env, reads, step=k, group=group)
                 return {n: env.fields[n] for n in reads}
             except ProtocolError as exc:
                 log.warning(
@@ -468,7 +492,12 @@ class ComponentHost:
                 payload = None
 
     def _publish(
-        self, k: int, dt: float, outputs: Mapping[str, np.ndarray], send: tuple[str, ...] = ()
+        self,
+        k: int,
+        dt: float,
+        outputs: Mapping[str, np.ndarray],
+        send: tuple[str, ...] = (),
+        group: int | None = None,
     ) -> None:
         if send:
             try:
@@ -478,21 +507,24 @@ class ComponentHost:
                     f"schedule asks to send {exc.args[0]!r}, not an output"
                 ) from None
         msg: bytes | bytearray | None = None
-        if self._writer is not None:  # its buffer: put copies it before the next write
-            msg = self._writer.write(k, k * dt, outputs)
+        writer = self._writers.get(group)
+        if writer is not None:  # its buffer: put copies it before the next write
+            msg = writer.write(k, k * dt, outputs)
         if msg is None:  # first message, or other names/shapes/dtypes: (re)build the layout
             if all(type(a) is np.ndarray and a.dtype == np.float64 for a in outputs.values()):
                 shapes = {n: a.shape for n, a in outputs.items()}
-                self._writer = wire.StepWriter(self.run_id, self.name, shapes)
-                msg = self._writer.write(k, k * dt, outputs)
+                writer = self._writers[group] = wire.StepWriter(
+                    self.run_id, self.name, shapes, group
+                )
+                msg = writer.write(k, k * dt, outputs)
             else:
-                msg = wire.encode_step(self.run_id, self.name, k, k * dt, outputs)
+                msg = wire.encode_step(self.run_id, self.name, k, k * dt, outputs, group)
         self._pub.put(msg)
-        self._published_step = k
+        if group is None:
+            self._published = (k, ())
 
     def _run(self, s: Schedule) -> None:
-        comp = self.component
-        k = s.k0
+        self._step_now = s.k0
         batch = _RecordBatch(self, s) if s.role == LEADER and s.record else None
         # the loop makes no reference cycles; a collection pass in the middle of
         # a round trip would only add latency (gen-2 passes take milliseconds)
@@ -500,36 +532,102 @@ class ComponentHost:
         gc.disable()
         try:
             self._wait_for((self.upstream, keys.ORCHESTRATOR), timeout=30.0)
-            if s.role == LEADER and self._published_step != s.k0:
-                if self._last_outputs is None:
-                    raise ProtocolError("run before initialize: no outputs at the first step")
-                self._publish(s.k0, s.dt, self._last_outputs, s.send)
-            fast = wire.StepReader(self.run_id, self.upstream, s.reads)
-            read, recv = fast.read, self._data.recv
-            for k in range(s.k0, s.k0 + s.n_steps):
-                # the fast path inline: the expected message, checked by its bytes
-                payload = recv().payload.to_bytes()
-                inputs = read(payload, k)
-                if inputs is None:
-                    inputs = self._recv(k, s.reads, fast, payload)
-                out = comp.step(k * s.dt, s.dt, inputs)
-                self._publish(k + 1 if s.role == LEADER else k, s.dt, out, s.send)
-                self._last_outputs = out
-                if batch is not None:
-                    batch.add(k + 1, out)
+            if s.groups:
+                self._steps_grouped(s, batch)
+            else:
+                self._steps(s, batch)
         except _Abort as exc:
-            log.warning("%s: schedule ended at step %d: %s", self.name, k, exc)
+            log.warning("%s: schedule ended at step %d: %s", self.name, self._step_now, exc)
         except Exception as exc:
-            log.warning("%s: failed at step %d: %s", self.name, k, exc)
+            log.warning("%s: failed at step %d: %s", self.name, self._step_now, exc)
             if batch is not None:
                 batch.flush(final=True)
                 batch = None
-            self._report(exc, step=k)
+            self._report(exc, step=self._step_now)
         finally:
             if batch is not None:
                 batch.flush(final=True)
             if gc_was_enabled:
                 gc.enable()
+
+    def _steps(self, s: Schedule, batch: _RecordBatch | None) -> None:
+        """The steps of a schedule, the whole component in one message per step."""
+        comp = self.component
+        if s.role == LEADER and self._published != (s.k0, ()):
+            if self._last_outputs is None:
+                raise ProtocolError("run before initialize: no outputs at the first step")
+            self._publish(s.k0, s.dt, self._last_outputs, s.send)
+        fast = wire.StepReader(self.run_id, self.upstream, s.reads)
+        read, recv = fast.read, self._data.recv
+        for k in range(s.k0, s.k0 + s.n_steps):
+            self._step_now = k
+            # the fast path inline: the expected message, checked by its bytes
+            payload = recv().payload.to_bytes()
+            inputs = read(payload, k)
+            if inputs is None:
+                inputs = self._recv(k, s.reads, fast, payload)
+            out = comp.step(k * s.dt, s.dt, inputs)
+            self._publish(k + 1 if s.role == LEADER else k, s.dt, out, s.send)
+            self._last_outputs = out
+            if batch is not None:
+                batch.add(k + 1, out)
+
+    def _steps_grouped(self, s: Schedule, batch: _RecordBatch | None) -> None:
+        """The steps of a pipelined schedule: each step group by group, in order.
+
+        The leader publishes every group at ``k0``; then both sides take the
+        groups round-robin, so while one side steps group g the other works on
+        group g - 1. Each member's arithmetic is that of the whole ensemble.
+        A step is recorded (and counts as published) once its last group is done.
+        """
+        from orchestrator.transport.ensemble import Ensemble
+
+        comp = self.component
+        if not isinstance(comp, Ensemble):
+            raise ProtocolError("a schedule with groups needs an ensemble ('ensemble' call)")
+        if sum(s.groups) != comp.size:
+            raise ProtocolError(
+                f"schedule groups {list(s.groups)} do not split the ensemble of {comp.size}"
+            )
+        bad = {n: v for n, v in s.reads.items() if not v or v[0] != comp.size}
+        if bad:
+            raise ProtocolError(f"schedule reads {bad} have no leading axis of {comp.size}")
+        bounds = np.cumsum((0, *s.groups)).tolist()
+        spans = list(zip(bounds[:-1], bounds[1:], strict=True))
+        parts = [comp.group(a, b) for a, b in spans]
+        reads = [{n: (b - a, *v[1:]) for n, v in s.reads.items()} for a, b in spans]
+        readers = [
+            wire.StepReader(self.run_id, self.upstream, r, group=g) for g, r in enumerate(reads)
+        ]
+        leader = s.role == LEADER
+        if leader and self._published != (s.k0, s.groups):
+            if self._last_outputs is None:
+                raise ProtocolError("run before initialize: no outputs at the first step")
+            for g, (a, b) in enumerate(spans):
+                self._publish(
+                    s.k0, s.dt, {n: v[a:b] for n, v in self._last_outputs.items()}, s.send, g
+                )
+        self._published = None
+        self._last_outputs = None  # the groups are at different steps until the end
+        last: list[Fields] = [{} for _ in spans]
+        recv = self._data.recv
+        for k in range(s.k0, s.k0 + s.n_steps):
+            self._step_now = k
+            out_k = k + 1 if leader else k
+            for g, part in enumerate(parts):
+                payload = recv().payload.to_bytes()
+                inputs = readers[g].read(payload, k)
+                if inputs is None:
+                    inputs = self._recv(k, reads[g], readers[g], payload, group=g)
+                out = part.step(k * s.dt, s.dt, inputs)
+                self._publish(out_k, s.dt, out, s.send, g)
+                last[g] = out
+            if batch is not None:
+                batch.add_groups(k + 1, last, spans)
+        if s.n_steps:
+            self._last_outputs = {n: np.concatenate([o[n] for o in last]) for n in last[0]}
+            if leader:
+                self._published = (s.k0 + s.n_steps, s.groups)
 
     def close(self) -> None:
         """Undeclare everything (the session stays open)."""
@@ -568,19 +666,43 @@ class _RecordBatch:
         self.bufs: dict[str, np.ndarray] | None = None
         self.since = time.monotonic()
 
-    def add(self, k: int, out: Mapping[str, np.ndarray]) -> None:
+    def _row(self, k: int, shapes: Mapping[str, tuple[tuple[int, ...], np.dtype]]) -> int:
+        """Open row ``count`` for step ``k`` (the buffers: at the first step)."""
         if self.count == 0:
             self.first = k
             self.since = time.monotonic()
             if self.bufs is None:
-                self.bufs = {}
-                for n in self.s.record:
-                    a = np.asarray(out[n])
-                    self.bufs[n] = np.empty((max(self.s.record_max, 1), *a.shape), a.dtype)
-        i = self.count
+                self.bufs = {
+                    n: np.empty((max(self.s.record_max, 1), *shape), dtype)
+                    for n, (shape, dtype) in shapes.items()
+                }
+        return self.count
+
+    def add(self, k: int, out: Mapping[str, np.ndarray]) -> None:
+        shapes = {}
+        if self.bufs is None:
+            shapes = {n: (np.shape(out[n]), np.asarray(out[n]).dtype) for n in self.s.record}
+        i = self._row(k, shapes)
         for n, buf in self.bufs.items():
             buf[i] = out[n]
-        self.count = i + 1
+        self._added()
+
+    def add_groups(self, k: int, outs: list[Fields], spans: list[tuple[int, int]]) -> None:
+        """:meth:`add` of a step whose outputs come per group (rows ``a:b`` of the ensemble)."""
+        shapes = {}
+        if self.bufs is None:
+            for n in self.s.record:
+                a = np.asarray(outs[0][n])
+                shapes[n] = ((spans[-1][1], *a.shape[1:]), a.dtype)
+        i = self._row(k, shapes)
+        for n, buf in self.bufs.items():
+            row = buf[i]
+            for (a, b), out in zip(spans, outs, strict=True):
+                row[a:b] = out[n]
+        self._added()
+
+    def _added(self) -> None:
+        self.count += 1
         if self.count >= self.s.record_max or (
             time.monotonic() - self.since >= self.s.record_interval_s
         ):

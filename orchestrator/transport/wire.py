@@ -5,6 +5,10 @@ Every message is a msgpack map (string keys) with a fixed header::
     {"v": 1, "run": "<run id>", "kind": "<kind>", "from": "<sender>",
      "step": <int>, "t": <float, s>, "fields": {...}, "body": <any>}
 
+The step messages of a pipelined ensemble (the cases split into groups in
+flight at once) are version 2: the same map with a ``"group": <int>`` entry
+after ``step``. Receivers accept both versions.
+
 ``fields`` maps a field name to an array. Arrays, in ``fields`` and anywhere
 inside ``body``, are maps with exactly the keys ``dtype`` (``"<f8"`` or
 ``"<i8"``), ``shape`` (list of int) and ``data`` (msgpack bin: the raw
@@ -30,6 +34,13 @@ from components.errors import ProtocolError
 
 SCHEMA_VERSION = 1
 """Version of the envelope and of the message sequence in ``docs/protocol.md``."""
+GROUPED_VERSION = 2
+"""Version of a step message that carries a ``group`` (pipelined ensembles):
+version 1 plus that entry. Only grouped step messages use it, so a run without
+groups is version 1 throughout and a peer that knows only version 1 rejects a
+grouped message by its version."""
+VERSIONS = (SCHEMA_VERSION, GROUPED_VERSION)
+"""The versions a receiver accepts."""
 
 KINDS = ("fields", "request", "reply", "report", "fault")
 """``fields``: a component's step outputs; ``request``/``reply``: control calls;
@@ -62,6 +73,9 @@ class Envelope:
         Kind-specific content (request arguments, reply value, report text).
     run_id : str
         Run the message belongs to.
+    group : int
+        Group of a pipelined ensemble the step data belongs to (version 2);
+        0 for a version-1 message.
     """
 
     kind: str
@@ -71,6 +85,7 @@ class Envelope:
     fields: dict[str, np.ndarray] = field(default_factory=dict)
     body: Any = None
     run_id: str = ""
+    group: int = 0
 
 
 _F8, _I8 = DTYPES["<f8"], DTYPES["<i8"]
@@ -118,6 +133,7 @@ def encode(
     t: float,
     fields: Mapping[str, np.ndarray] | None = None,
     body: Any = None,
+    group: int | None = None,
 ) -> bytes:
     """Pack one envelope.
 
@@ -134,6 +150,9 @@ def encode(
         integer and bool arrays as ``<i8``).
     body : Any
         msgpack-serializable content; numpy arrays inside are packed as arrays.
+    group : int, optional
+        Group of a pipelined ensemble: the message is then version 2 with a
+        ``group`` entry (see :data:`GROUPED_VERSION`).
 
     Returns
     -------
@@ -147,17 +166,26 @@ def encode(
         for k, v in (fields or {}).items()
     }
     return _packer().pack(
-        {
-            "v": SCHEMA_VERSION,
-            "run": run_id,
-            "kind": kind,
-            "from": sender,
-            "step": int(step),
-            "t": float(t),
-            "fields": packed_fields,
-            "body": None if body is None else _pack_value("body", body),
-        }
+        _header(run_id, kind, sender, step, t, group)
+        | {"fields": packed_fields, "body": None if body is None else _pack_value("body", body)}
     )
+
+
+def _header(
+    run_id: str, kind: str, sender: str, step: int, t: float, group: int | None
+) -> dict[str, Any]:
+    """The header entries, in the order of the protocol's table."""
+    h: dict[str, Any] = {
+        "v": SCHEMA_VERSION if group is None else GROUPED_VERSION,
+        "run": run_id,
+        "kind": kind,
+        "from": sender,
+        "step": int(step),
+    }
+    if group is not None:
+        h["group"] = int(group)
+    h["t"] = float(t)
+    return h
 
 
 def _unpack_array(name: str, m: Any, *, copy: bool) -> np.ndarray:
@@ -246,8 +274,11 @@ def decode(
     if not isinstance(m, dict):
         raise ProtocolError(f"message is a msgpack {type(m).__name__}, not a map")
     version = m.get("v")
-    if version != SCHEMA_VERSION:
-        raise ProtocolError(f"schema version {version!r} != {SCHEMA_VERSION} (expected)")
+    if version not in VERSIONS or type(version) is not int:
+        raise ProtocolError(
+            f"schema version {version!r} != {SCHEMA_VERSION} (expected; "
+            f"{GROUPED_VERSION} for grouped step messages)"
+        )
     if m.get("run") != run_id:
         raise ProtocolError(f"run id {m.get('run')!r} != {run_id!r} (expected)")
     kind = m.get("kind")
@@ -260,6 +291,13 @@ def decode(
         raise ProtocolError(f"step {step!r} is not an integer")
     if not isinstance(t, (float, int)) or isinstance(t, bool):
         raise ProtocolError(f"time {t!r} is not a number")
+    group = 0
+    if version == GROUPED_VERSION:
+        group = m.get("group")
+        if type(group) is not int or group < 0:
+            raise ProtocolError(
+                f"group {group!r} is not a non-negative integer (schema version {version})"
+            )
     raw_fields = m.get("fields", {})
     if not isinstance(raw_fields, dict):
         raise ProtocolError("fields is not a map")
@@ -272,13 +310,18 @@ def decode(
         fields=fields,
         body=None if (body := m.get("body")) is None else _unpack_value("body", body),
         run_id=run_id,
+        group=group,
     )
 
 
 def check_fields(
-    env: Envelope, expected: Mapping[str, tuple[int, ...]], *, step: int | None = None
+    env: Envelope,
+    expected: Mapping[str, tuple[int, ...]],
+    *,
+    step: int | None = None,
+    group: int | None = None,
 ) -> None:
-    """Check an envelope's step and field names, shapes and dtypes.
+    """Check an envelope's step, group and field names, shapes and dtypes.
 
     Parameters
     ----------
@@ -288,55 +331,57 @@ def check_fields(
         The fields the receiver needs and their shapes (a sender may add more).
     step : int, optional
         The step index the receiver waits for.
+    group : int, optional
+        The group it waits for (0 in a schedule without groups).
 
     Raises
     ------
     ProtocolError
-        Naming the wrong step, the missing field, or the field whose shape or
-        dtype does not match.
+        Naming the wrong step or group, the missing field, or the field whose
+        shape or dtype does not match.
     """
+    at = f"step {env.step}" + (f" group {env.group}" if env.group or group else "")
     if step is not None and env.step != step:
         raise ProtocolError(f"step {env.step} from {env.sender!r} != {step} (expected)")
+    if group is not None and env.group != group:
+        raise ProtocolError(
+            f"group {env.group} from {env.sender!r} at step {env.step} != {group} (expected)"
+        )
     for name, shape in expected.items():
         a = env.fields.get(name)
         if a is None:
-            raise ProtocolError(f"field {name!r} missing from {env.sender!r} at step {env.step}")
+            raise ProtocolError(f"field {name!r} missing from {env.sender!r} at {at}")
         if a.shape != tuple(shape):
             raise ProtocolError(
-                f"field {name!r} from {env.sender!r} at step {env.step}: "
+                f"field {name!r} from {env.sender!r} at {at}: "
                 f"shape {a.shape} != {tuple(shape)} (expected)"
             )
         if a.dtype != DTYPES["<f8"]:
             raise ProtocolError(
-                f"field {name!r} from {env.sender!r} at step {env.step}: "
-                f"dtype {a.dtype.str} != <f8 (expected)"
+                f"field {name!r} from {env.sender!r} at {at}: dtype {a.dtype.str} != <f8 (expected)"
             )
 
 
 def encode_step(
-    run_id: str, sender: str, step: int, t: float, fields: Mapping[str, np.ndarray]
+    run_id: str,
+    sender: str,
+    step: int,
+    t: float,
+    fields: Mapping[str, np.ndarray],
+    group: int | None = None,
 ) -> bytes:
     """:func:`encode` of a ``fields`` message, the hot path of a schedule.
 
-    The same bytes as ``encode(run_id, "fields", sender, step, t, fields)``, with
-    less Python work when every array is already C-contiguous float64.
+    The same bytes as ``encode(run_id, "fields", sender, step, t, fields, group=group)``,
+    with less Python work when every array is already C-contiguous float64.
     """
     packed = {}
     for name, a in fields.items():
         if type(a) is not np.ndarray or a.dtype != _F8 or not a.flags.c_contiguous:
-            return encode(run_id, "fields", sender, step, t, fields=fields)
+            return encode(run_id, "fields", sender, step, t, fields=fields, group=group)
         packed[name] = {"dtype": "<f8", "shape": list(a.shape), "data": memoryview(a).cast("B")}
     return _packer().pack(
-        {
-            "v": SCHEMA_VERSION,
-            "run": run_id,
-            "kind": "fields",
-            "from": sender,
-            "step": int(step),
-            "t": float(t),
-            "fields": packed,
-            "body": None,
-        }
+        _header(run_id, "fields", sender, step, t, group) | {"fields": packed, "body": None}
     )
 
 
@@ -349,7 +394,8 @@ class _Layout:
     The message is valid msgpack, a map with the keys of :func:`encode` in the
     same order; ``step`` is always an int64 (``0xd3``) and ``t`` a float64
     (``0xcb``), the fields are in name order, so every byte but the step, the
-    time and the array data is known in advance.
+    time and the array data is known in advance (the ``group`` of a grouped
+    message, version 2, is one of the constant bytes).
 
     Attributes
     ----------
@@ -361,11 +407,17 @@ class _Layout:
         Per field: name, data offset, element count, shape.
     """
 
-    def __init__(self, run_id: str, sender: str, shapes: Mapping[str, tuple[int, ...]]) -> None:
+    def __init__(
+        self,
+        run_id: str,
+        sender: str,
+        shapes: Mapping[str, tuple[int, ...]],
+        group: int | None = None,
+    ) -> None:
         p = msgpack.Packer(use_bin_type=True, autoreset=True)
-        out = bytearray(p.pack_map_header(8))
+        out = bytearray(p.pack_map_header(8 if group is None else 9))
         for key, value in (
-            ("v", SCHEMA_VERSION),
+            ("v", SCHEMA_VERSION if group is None else GROUPED_VERSION),
             ("run", run_id),
             ("kind", "fields"),
             ("from", sender),
@@ -373,7 +425,10 @@ class _Layout:
             out += p.pack(key) + p.pack(value)
         out += p.pack("step") + b"\xd3"
         self.step_at = len(out)
-        out += bytes(8) + p.pack("t") + b"\xcb"
+        out += bytes(8)
+        if group is not None:
+            out += p.pack("group") + p.pack(int(group))
+        out += p.pack("t") + b"\xcb"
         self.t_at = len(out)
         out += bytes(8) + p.pack("fields") + p.pack_map_header(len(shapes))
         self.arrays: list[tuple[str, int, int, tuple[int, ...]]] = []
@@ -414,10 +469,18 @@ class StepWriter:
         Header values.
     shapes : mapping of str to tuple of int
         The fields (float64) and their shapes.
+    group : int, optional
+        The group of a pipelined ensemble whose messages this writes (version 2).
     """
 
-    def __init__(self, run_id: str, sender: str, shapes: Mapping[str, tuple[int, ...]]) -> None:
-        self.layout = _Layout(run_id, sender, shapes)
+    def __init__(
+        self,
+        run_id: str,
+        sender: str,
+        shapes: Mapping[str, tuple[int, ...]],
+        group: int | None = None,
+    ) -> None:
+        self.layout = _Layout(run_id, sender, shapes, group)
         self._buf = bytearray(self.layout.template)
         self._views = [
             (name, shape, np.frombuffer(self._buf, dtype=_F8, count=n, offset=o).reshape(shape))
@@ -455,12 +518,22 @@ class StepReader:
         Expected run and sender.
     shapes : mapping of str to tuple of int
         Expected fields (float64) and their shapes.
+    group : int, optional
+        Expected group of a pipelined ensemble (version-2 messages only).
     """
 
-    def __init__(self, run_id: str, sender: str, shapes: Mapping[str, tuple[int, ...]]) -> None:
+    def __init__(
+        self,
+        run_id: str,
+        sender: str,
+        shapes: Mapping[str, tuple[int, ...]],
+        group: int | None = None,
+    ) -> None:
         self.run_id = run_id
         self.sender = sender
-        self._layout = _Layout(run_id, sender, shapes)
+        self.group = group
+        self._version = SCHEMA_VERSION if group is None else GROUPED_VERSION
+        self._layout = _Layout(run_id, sender, shapes, group)
         self._size = len(self._layout.template)
         self._at = [at for at, _ in self._layout.constant]
         self._pieces = [piece for _, piece in self._layout.constant]
@@ -487,7 +560,8 @@ class StepReader:
         try:
             m = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_no_ext)
             if (
-                m["v"] != SCHEMA_VERSION
+                m["v"] != self._version
+                or (self.group is not None and m["group"] != self.group)
                 or m["run"] != self.run_id
                 or m["kind"] != "fields"
                 or m["from"] != self.sender

@@ -1,0 +1,183 @@
+"""Pipelined ensembles: the cases split into groups in flight at once.
+
+Each member of a pipelined ensemble (2 groups, 3 uneven groups) is bit for bit
+its single in-process run, so results do not depend on the grouping; a killed
+component stops a grouped run naming it and the step, with every step that all
+groups completed recorded for every member; the group splits and the grouped
+schedule are checked."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from components.errors import ComponentDiedError, ProtocolError, SetupError
+from components.structure.romfile import save_rom
+from orchestrator.case import parse_case
+from orchestrator.recorder import read_results
+from orchestrator.run import run
+from orchestrator.transport.ensemble import group_sizes, run_ensemble
+from orchestrator.transport.host import LEADER, Schedule
+from tests.transport_procs import serve_children
+
+STEPS = 300
+SPAWN = """
+[components.structure]
+where = "spawn"
+[components.fluid]
+where = "spawn"
+"""
+LOADS = (
+    "",  # the RC-19 case
+    "[load]\ndelta_T = 20.0\np_c = 50.0e3\n",
+    "[load]\ndelta_T = 5.0\np_c = 30.0e3\n",
+)
+
+
+@pytest.fixture(scope="module")
+def rom_file(tmp_path_factory, rc19_rom_calibrated):
+    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
+    save_rom(rc19_rom_calibrated, path)
+    return path
+
+
+def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", placement=""):
+    text = f"""
+[case]
+name = "{out}"
+[rom]
+source = "file"
+path = "{rom_file}"
+calibration_f1 = 260.0
+[time]
+duration = {steps * 1e-5}
+[output]
+directory = "{tmp_path / out}"
+flush_every = 100
+progress = false
+plots = false
+{extra}
+{placement}
+"""
+    return parse_case(text, tmp_path)
+
+
+@pytest.fixture(scope="module")
+def singles(tmp_path_factory, rom_file):
+    """The in-process single run of each load."""
+    tmp = tmp_path_factory.mktemp("singles")
+    return [
+        read_results(run(_case(tmp, rom_file, f"single{i}", extra=load)).rundir)
+        for i, load in enumerate(LOADS)
+    ]
+
+
+def _assert_same(a, b) -> None:
+    assert a.rows == b.rows == STEPS + 1
+    for name in ("time", "q", "qdot", "probe_w", "probe_dwdt"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), name
+
+
+def test_group_sizes_split_evenly_first_groups_larger() -> None:
+    assert group_sizes(64, 1) == ()
+    assert group_sizes(64, 2) == (32, 32)
+    assert group_sizes(5, 3) == (2, 2, 1)
+    assert sum(group_sizes(63, 4)) == 63
+    with pytest.raises(SetupError, match="ensemble.groups"):
+        group_sizes(3, 4)
+    with pytest.raises(SetupError, match="ensemble.groups"):
+        group_sizes(3, 0)
+
+
+def test_schedule_groups_go_on_the_wire_and_bad_ones_are_rejected() -> None:
+    s = Schedule(0, 10, 1e-5, LEADER, {"p": (5, 861)}, groups=(2, 2, 1))
+    assert Schedule.from_wire(s.to_wire()) == s
+    assert Schedule.from_wire({**s.to_wire(), "groups": []}).groups == ()
+    with pytest.raises(ProtocolError, match="groups"):
+        Schedule.from_wire({**s.to_wire(), "groups": [3, 0]})
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("groups", [2, 3])
+def test_pipelined_members_equal_their_single_runs(tmp_path, rom_file, singles, groups) -> None:
+    # 5 members, loads interleaved so that every group mixes cases; 3 groups: 2, 2, 1
+    which = [0, 1, 2, 1, 0]
+    cases = [
+        _case(tmp_path, rom_file, f"m{b}", extra=LOADS[i], placement=SPAWN)
+        for b, i in enumerate(which)
+    ]
+    results = run_ensemble(cases, groups=groups)
+    for b, (i, r) in enumerate(zip(which, results, strict=True)):
+        assert r.status == "completed", b
+        _assert_same(singles[i], read_results(r.rundir))
+    assert not serve_children()
+
+
+@pytest.mark.timeout(120)
+def test_killed_fluid_stops_a_pipelined_run_keeping_the_steps_all_groups_completed(
+    tmp_path, rom_file
+) -> None:
+    cases = [
+        _case(tmp_path, rom_file, f"f{b}", steps=200_000, extra=LOADS[b], placement=SPAWN)
+        for b in range(3)
+    ]
+    box: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            box["result"] = run_ensemble(cases, groups=2)
+        except BaseException as exc:  # noqa: BLE001 - inspected by the test
+            box["error"] = exc
+            box["at"] = time.monotonic()
+
+    thread = threading.Thread(target=target)
+    thread.start()
+    results = [tmp_path / f"f{b}" / "results.h5" for b in range(3)]
+    try:
+        deadline = time.monotonic() + 60
+        while (
+            not all(p.exists() for p in results)
+            and time.monotonic() < deadline
+            and thread.is_alive()
+        ):
+            time.sleep(0.02)
+        time.sleep(0.5)  # well into the steps
+        assert thread.is_alive(), box
+        (pid,) = serve_children("fluid")
+        os.kill(pid, signal.SIGKILL)
+        hit = time.monotonic()
+        thread.join(30)
+        assert not thread.is_alive()
+        err = box.get("error")
+        assert isinstance(err, ComponentDiedError), box
+        assert err.component == "fluid" and err.step is not None and err.step > 0
+        assert "'fluid'" in str(err) and f"step {err.step}" in str(err)
+        assert box["at"] - hit <= 5.0
+        for p in results:  # every member: all steps of all groups up to the failure
+            got = read_results(p.parent)
+            assert got.attrs["status"] == "failed"
+            assert got.rows - 1 == err.step
+        assert not serve_children(), "a component process was left behind"
+    finally:
+        for pid in serve_children():
+            os.kill(pid, signal.SIGKILL)
+        thread.join(10)
+
+
+@pytest.mark.timeout(90)
+def test_groups_that_do_not_split_the_ensemble_are_rejected_naming_them(
+    tmp_path, rom_file, monkeypatch
+) -> None:
+    from orchestrator.transport import ensemble
+
+    monkeypatch.setattr(ensemble, "group_sizes", lambda size, groups: (2, 2))
+    cases = [_case(tmp_path, rom_file, f"g{b}", placement=SPAWN) for b in range(3)]
+    with pytest.raises(ProtocolError, match=r"schedule groups \[2, 2\] do not split the ensemble"):
+        run_ensemble(cases, groups=2)
+    assert not serve_children()
