@@ -265,10 +265,16 @@ class StructureComponent:
         ``inputs["p"]`` has shape (B, N) (``"p_c"``, if given, (B, 1)); the
         outputs are the members' outputs stacked, (B, ...). Each member's result
         is bit for bit its own :meth:`step` (same load, kernel and output
-        arithmetic, one batched kernel call). Members that do not share the ROM,
-        the fast kernel, the integrator and its settings are stepped one by one. A step
-        is all or nothing: on failure no member advances.
+        arithmetic, all members in one C call, ``rs_step_batch``). Members that
+        do not share the ROM, the fast kernel, the integrator and its settings
+        are stepped one by one. A step is all or nothing: on failure no member
+        advances.
         """
+        from components.structure.kernel import BatchStep
+
+        batch = BatchStep.cached(members)  # members checked when it was built
+        if batch is not None:
+            return batch.step(t, dt, inputs)
         first = members[0]
         if not all(
             m._integ is not None
@@ -276,15 +282,12 @@ class StructureComponent:
             and m.rom is first.rom
             and m._opts == first._opts
             and m.integrator == first.integrator
-            and m._integ.dt == first._integ.dt
             for m in members
         ):
             outs = [
                 m.step(t, dt, {k: v[b] for k, v in inputs.items()}) for b, m in enumerate(members)
             ]
             return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
-        from components.structure.kernel import BatchStep
-
         return BatchStep.of(members).step(t, dt, inputs)
 
     def get_state(self) -> State:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import logging
+import operator
 import os
 import platform
 import shutil
@@ -240,6 +241,10 @@ def library() -> ctypes.CDLL:
         lib.rs_step.argtypes = [vp] * 11 + [cp, sz, ip, ip] + [vp] * 6
         lib.rs_step_ec.restype = ip
         lib.rs_step_ec.argtypes = lib.rs_step.argtypes
+        lib.rs_step_batch.restype = ip
+        lib.rs_step_batch.argtypes = [vp, vp, ip] + [vp] * 13 + [cp, sz, ip, ip] + [vp] * 4
+        lib.rs_step_ec_batch.restype = ip
+        lib.rs_step_ec_batch.argtypes = lib.rs_step_batch.argtypes
         _LIB = lib
     return _LIB
 
@@ -746,13 +751,21 @@ class BatchNewmark:
         self.n_steps = int(state["n_steps"])
 
 
+_INTEG = operator.attrgetter("_integ")
+
+
 class BatchStep:
     """One C call advancing several :class:`FastNewmark` integrators that share a
-    ROM (the batched path of ``StructureComponent.step_batch``).
+    ROM, with their surface loads and outputs (the batched path of
+    ``StructureComponent.step_batch``).
 
-    Their states are gathered into (B, n) arrays, stepped by ``rk_step_batch``
-    (the same per-point code as ``rk_step``, so bit for bit the single steps)
-    and scattered back only if every point succeeded.
+    ``rs_step_batch`` (``csrc/rom_surface.c``) gathers the members' states
+    (B, n), computes every member's load as its ``rs_load`` does, steps them
+    with ``rk_step_batch`` (the same per-point code as ``rk_step``) and, only if
+    every point succeeded, writes the outputs of all members into one
+    (B, 3N + 2n) array and scatters the states back: bit for bit the members'
+    single fused steps, with the shared surface matrices read once per block
+    of members instead of once per member.
     """
 
     _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -764,6 +777,7 @@ class BatchStep:
         B, n = len(members), integs[0].n
         k = integs[0]._kernel
         self.kernel = k
+        self.B, self.N = B, members[0].N
         self.tau = np.zeros((B, integs[0].rom.n_thermal))
         self.F = np.zeros((B, n))
         self.state = np.zeros((3, B, n))
@@ -771,20 +785,30 @@ class BatchStep:
         self.iterations = np.zeros(B, dtype=np.intc)
         self.failed = ctypes.c_int(-1)
         self.work = k.work_for_batch(B)
-        # each member's own load arithmetic (rs_load, as in its step) into row b
-        self.load_args = [m._surface.load_args(self.F[b]) for b, m in enumerate(members)]
         self.opts = _Options()
         ctypes.pointer(self.opts)[0] = integs[0]._opts
+        # the members' live buffers, read and written in place by the C call
+        # (they are never reallocated: set_state and p_c changes copy into them)
+        ptrs = ctypes.c_void_p * B
+        self._states = ptrs(*(integ._buf.ctypes.data for integ in integs))
+        self._taus = ptrs(*(integ._tau_buf.ctypes.data for integ in integs))
+        self._Fpcs = ptrs(*(m._Fpc.ctypes.data for m in members))
+        surface = members[0]._surface
+        negT, _, phi, phix = surface._keep
+        self._out_size = surface.out.size
         lib = k.lib
-        self._call = lib.rk_step_ec_batch if integs[0].scheme == "energy" else lib.rk_step_batch
-        self.args = (
+        self._call = lib.rs_step_ec_batch if integs[0].scheme == "energy" else lib.rs_step_batch
+        self._head = (
             k.handle,
             ctypes.byref(self.opts),
             ctypes.c_int(B),
+            self._states,
+            self._taus,
+            self._Fpcs,
+        )
+        self._tail = (
             _vp(self.tau),
             _vp(self.F),
-            None,
-            None,
             _vp(self.state[0]),
             _vp(self.state[1]),
             _vp(self.state[2]),
@@ -794,59 +818,69 @@ class BatchStep:
             ctypes.byref(self.failed),
             k.msg,
             ctypes.c_size_t(_MSG_LEN),
+            ctypes.c_int(n),
+            ctypes.c_int(self.N),
+            _vp(negT),
+            _vp(phi),
+            _vp(phix),
         )
+
+    @classmethod
+    def cached(cls, members: list) -> BatchStep | None:
+        """The batch built for exactly these members and integrators, if any."""
+        cached = cls._cache.get(members[0])
+        if (
+            cached is not None
+            and cached.members == list(members)  # identity per element: no __eq__
+            and cached.integs == list(map(_INTEG, members))
+        ):
+            return cached
+        return None
 
     @classmethod
     def of(cls, members: list) -> BatchStep:
         """The (cached) batch for this list of members."""
-        key = members[0]
-        cached = cls._cache.get(key)
-        if (
-            cached is None
-            or len(cached.members) != len(members)
-            or any(a is not b for a, b in zip(cached.members, members, strict=True))
-            or any(c is not m._integ for c, m in zip(cached.integs, members, strict=True))
-        ):
-            cached = cls(members)
-            cls._cache[key] = cached
+        cached = cls.cached(members)
+        if cached is None:
+            cached = cls(list(members))
+            cls._cache[members[0]] = cached
         return cached
 
     def step(self, t: float, dt: float, inputs: Any) -> dict[str, np.ndarray]:
         members, integs = self.members, self.integs
-        p = np.asarray(inputs["p"])
-        N = members[0].N
-        if p.shape != (len(members), N):
-            raise SimulationError(
-                f"input 'p' must have shape ({len(members)}, {N}), got {p.shape}",
-                step=integs[0].n_steps,
-                time=t,
-                component=members[0].name,
-            )
+        B, N = self.B, self.N
+        p = inputs["p"]
+        if type(p) is not np.ndarray or p.dtype != np.float64 or not p.flags.c_contiguous:
+            p = np.asarray(p)
+            if p.shape == (B, N) and (
+                np.issubdtype(p.dtype, np.floating) or np.issubdtype(p.dtype, np.integer)
+            ):
+                p = np.ascontiguousarray(p, dtype=np.float64)
+        if p.shape != (B, N) or p.dtype != np.float64:
+            if p.shape != (B, N):
+                text = f"input 'p' must have shape ({B}, {N}), got {p.shape}"
+            else:
+                text = f"input 'p' must be a float array, got dtype {p.dtype}"
+            raise SimulationError(text, step=integs[0].n_steps, time=t, component=members[0].name)
         pcs = inputs.get("p_c")
-        for b, (m, integ) in enumerate(zip(members, integs, strict=True)):
-            if pcs is not None:
+        if pcs is not None:
+            for b, m in enumerate(members):
                 pc = m._checked(pcs[b], "p_c", (1,), t)[0]
                 if pc != m._p_c:
                     if not np.isfinite(pc):
                         raise NonFiniteError(
                             "input 'p_c' is NaN or infinite",
-                            step=integ.n_steps,
+                            step=integs[b].n_steps,
                             time=t,
                             component=m.name,
                         )
                     m._set_p_c(float(pc))
-            if dt != integ.dt:
+        for integ in integs:
+            if integ.dt != dt:
                 integ.set_dt(dt)
-            row = p[b]
-            if row.dtype != np.float64 or not row.flags.c_contiguous:
-                row = m._checked(row, "p", (N,), t)
-            # the member's own load arithmetic (rs_load, as in its step), row by row
-            m._surface.p[:] = row
-            self.kernel.lib.rs_load(*self.load_args[b])
-            self.tau[b] = integ._tau_buf
-            self.state[:, b] = integ.state_buffer
         self.opts.dt = integs[0]._opts.dt
-        st = self._call(*self.args)
+        out = np.empty((B, self._out_size))
+        st = self._call(*self._head, p.ctypes.data, *self._tail, out.ctypes.data)
         if st:
             b = self.failed.value
             m, integ = members[b], integs[b]
@@ -860,17 +894,11 @@ class BatchStep:
             if st == RK_ERR_NONFINITE:
                 raise NonFiniteError(text, **kw)
             raise SimulationError(f"ROM kernel error {st}: {text}", **kw)
-        # each member's outputs (rs_outputs, as in its step) straight into row b
-        # of one fresh array; the fields are its column blocks, (B, ...)
-        out = np.empty((len(members), members[0]._surface.out.size))
-        for b, (m, integ) in enumerate(zip(members, integs, strict=True)):
-            integ.state_buffer[:] = self.state[:, b]
-            integ.last_iterations = int(self.iterations[b])
-            integ.t = float(t) + integ.dt
+        t1 = float(t) + integs[0].dt
+        for integ, its in zip(integs, self.iterations.tolist(), strict=True):
+            integ.last_iterations = its
+            integ.t = t1
             integ.n_steps += 1
-            surface = m._surface
-            surface.outputs()
-            out[b] = surface.out
         sw, sx, st_, sq, sv = members[0]._slices
         return {
             "w": out[:, sw],

@@ -2,7 +2,9 @@
  * Surface side of the structural component, beside the ROM kernel:
  * the modal load of the nodal pressure and the kinematics on the surface
  * nodes, fused with rk_step (rs_step) or rk_step_ec (rs_step_ec) so that a
- * component step is one call.
+ * component step is one call; rs_step_batch / rs_step_ec_batch do the same for
+ * B members of one ROM (an ensemble) in one call, bit for bit the members'
+ * rs_step.
  *
  * Not part of the rom_kernel.h API (the FMU does not use it): the Python
  * binding (components/structure/kernel.py) compiles it into the same library.
@@ -33,36 +35,42 @@ typedef double rs_vec __attribute__((vector_size(4 * sizeof(double)), aligned(8)
 #define RS_HAVE_VEC 1
 #endif
 
+/* negT[j] . p in the fixed order of every entry point (one row, one member). */
+static inline double rs_dot(const double *restrict row, const double *restrict p, int N)
+{
+    int i = 0;
+    double s = 0.0;
+#ifdef RS_HAVE_VEC
+    /* eight independent accumulators hide the add latency */
+    rs_vec a[8];
+    for (int k = 0; k < 8; ++k) a[k] = (rs_vec){0, 0, 0, 0};
+    for (; i + 32 <= N; i += 32)
+        for (int k = 0; k < 8; ++k) a[k] += RS_VEC(row + i + 4 * k) * RS_VEC(p + i + 4 * k);
+    for (; i + 4 <= N; i += 4) a[0] += RS_VEC(row + i) * RS_VEC(p + i);
+    const rs_vec b = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
+    s = (b[0] + b[2]) + (b[1] + b[3]);
+#endif
+    for (; i < N; ++i) s += row[i] * p[i];
+    return s;
+}
+
 void rs_load(int n, int N, const double *restrict negT, const double *restrict Fpc,
              const double *restrict p, double *restrict F)
 {
-    for (int j = 0; j < n; ++j) {
-        const double *restrict row = negT + (size_t)j * N;
-        int i = 0;
-        double s = 0.0;
-#ifdef RS_HAVE_VEC
-        /* eight independent accumulators hide the add latency */
-        rs_vec a[8];
-        for (int k = 0; k < 8; ++k) a[k] = (rs_vec){0, 0, 0, 0};
-        for (; i + 32 <= N; i += 32)
-            for (int k = 0; k < 8; ++k) a[k] += RS_VEC(row + i + 4 * k) * RS_VEC(p + i + 4 * k);
-        for (; i + 4 <= N; i += 4) a[0] += RS_VEC(row + i) * RS_VEC(p + i);
-        const rs_vec b = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
-        s = (b[0] + b[2]) + (b[1] + b[3]);
-#endif
-        for (; i < N; ++i) s += row[i] * p[i];
-        F[j] = s + Fpc[j];
-    }
+    for (int j = 0; j < n; ++j) F[j] = rs_dot(negT + (size_t)j * N, p, N) + Fpc[j];
 }
 
-void rs_outputs(int n, int N, const double *restrict phi, const double *restrict phix,
-                const double *restrict q, const double *restrict v, double *restrict out)
+/* Nodes [i0, i1) of w = phi^T q, x = phix^T q, t = phi^T v (one member):
+ * per node the modes in order, so any node range gives the same bits. */
+static inline void rs_nodes(int n, int N, int i0, int i1, const double *restrict phi,
+                            const double *restrict phix, const double *restrict q,
+                            const double *restrict v, double *restrict w, double *restrict x,
+                            double *restrict t)
 {
-    double *restrict w = out, *restrict x = out + N, *restrict t = out + 2 * (size_t)N;
-    int i = 0;
+    int i = i0;
 #ifdef RS_HAVE_VEC
     /* 16 nodes at a time: twelve accumulators stay in registers over the modes */
-    for (; i + 16 <= N; i += 16) {
+    for (; i + 16 <= i1; i += 16) {
         rs_vec W[4], X[4], T[4];
         for (int k = 0; k < 4; ++k) W[k] = X[k] = T[k] = (rs_vec){0, 0, 0, 0};
         for (int j = 0; j < n; ++j) {
@@ -82,7 +90,7 @@ void rs_outputs(int n, int N, const double *restrict phi, const double *restrict
         }
     }
 #endif
-    for (; i < N; ++i) {
+    for (; i < i1; ++i) {
         double wi = 0.0, xi = 0.0, ti = 0.0;
         for (int j = 0; j < n; ++j) {
             const double a = phi[(size_t)j * N + i];
@@ -94,6 +102,12 @@ void rs_outputs(int n, int N, const double *restrict phi, const double *restrict
         x[i] = xi;
         t[i] = ti;
     }
+}
+
+void rs_outputs(int n, int N, const double *restrict phi, const double *restrict phix,
+                const double *restrict q, const double *restrict v, double *restrict out)
+{
+    rs_nodes(n, N, 0, N, phi, phix, q, v, out, out + N, out + 2 * (size_t)N);
     memcpy(out + 3 * (size_t)N, q, (size_t)n * sizeof(double));
     memcpy(out + 3 * (size_t)N + n, v, (size_t)n * sizeof(double));
 }
@@ -122,4 +136,184 @@ int rs_step_ec(const rk_model *model, const rk_options *opt, const double *tau, 
     int st = rk_step_ec(model, opt, tau, F, load, load_ctx, q, v, a, work, report, msg, msg_len);
     if (st == 0) rs_outputs(n, N, phi, phix, q, v, out);
     return st;
+}
+
+/* The batched load and outputs block over members and nodes only, never over
+ * a reduction, so each member's sums are those of rs_load / rs_outputs: a
+ * block of members' pressures and one row of negT, or a block of nodes of phi
+ * and phix (about 15 kB), stay in L1 while the members of the block use them. */
+#define RS_MEMBER_BLOCK 4
+#define RS_NODE_BLOCK 64 /* a multiple of 32: the vector/scalar split of rs_nodes */
+
+#if defined(RS_HAVE_VEC) && defined(__AVX512F__)
+/* With 32 vector registers: one row of negT against four members at a time
+ * (loaded once for them), and the outputs 8 nodes to a vector.  Each lane
+ * does what it does in rs_dot / rs_nodes (the eight four-wide accumulators of
+ * rs_dot are paired into 8-wide vectors lane for lane), so the bits agree. */
+#define RS_WIDE 1
+typedef double rs_vec8 __attribute__((vector_size(8 * sizeof(double)), aligned(8)));
+#define RS_VEC8(p) (*(const rs_vec8 *)(p))
+typedef union {
+    rs_vec8 v;
+    rs_vec h[2];
+} rs_pair;
+
+static inline void rs_dot4(const double *restrict row, const double *const *pb, int N,
+                           double *restrict s)
+{
+    int i = 0;
+    rs_pair A[RS_MEMBER_BLOCK][4];
+    for (int b = 0; b < RS_MEMBER_BLOCK; ++b)
+        for (int m = 0; m < 4; ++m) A[b][m].v = (rs_vec8){0, 0, 0, 0, 0, 0, 0, 0};
+    for (; i + 32 <= N; i += 32)
+        for (int m = 0; m < 4; ++m) {
+            const rs_vec8 r = RS_VEC8(row + i + 8 * m);
+            for (int b = 0; b < RS_MEMBER_BLOCK; ++b) A[b][m].v += r * RS_VEC8(pb[b] + i + 8 * m);
+        }
+    for (int b = 0; b < RS_MEMBER_BLOCK; ++b) {
+        const double *p = pb[b];
+        int k = i;
+        rs_vec a0 = A[b][0].h[0]; /* rs_dot's a[0] .. a[7]: A[b][m].h[0 | 1] = a[2m | 2m+1] */
+        for (; k + 4 <= N; k += 4) a0 += RS_VEC(row + k) * RS_VEC(p + k);
+        const rs_vec c = ((a0 + A[b][2].h[0]) + (A[b][0].h[1] + A[b][2].h[1])) +
+                         ((A[b][1].h[0] + A[b][3].h[0]) + (A[b][1].h[1] + A[b][3].h[1]));
+        double t = (c[0] + c[2]) + (c[1] + c[3]);
+        for (; k < N; ++k) t += row[k] * p[k];
+        s[b] = t;
+    }
+}
+
+static inline void rs_nodes8(int n, int N, int i0, int i1, const double *restrict phi,
+                             const double *restrict phix, const double *restrict q,
+                             const double *restrict v, double *restrict w, double *restrict x,
+                             double *restrict t)
+{
+    int i = i0;
+    for (; i + 32 <= i1; i += 32) {
+        rs_vec8 W[4], X[4], T[4];
+        for (int k = 0; k < 4; ++k) W[k] = X[k] = T[k] = (rs_vec8){0, 0, 0, 0, 0, 0, 0, 0};
+        for (int j = 0; j < n; ++j) {
+            const double *a = phi + (size_t)j * N + i, *b = phix + (size_t)j * N + i;
+            const double qj = q[j], vj = v[j];
+            for (int k = 0; k < 4; ++k) {
+                const rs_vec8 ak = RS_VEC8(a + 8 * k);
+                W[k] += qj * ak;
+                T[k] += vj * ak;
+                X[k] += qj * RS_VEC8(b + 8 * k);
+            }
+        }
+        for (int k = 0; k < 4; ++k) {
+            *(rs_vec8 *)(w + i + 8 * k) = W[k];
+            *(rs_vec8 *)(x + i + 8 * k) = X[k];
+            *(rs_vec8 *)(t + i + 8 * k) = T[k];
+        }
+    }
+    rs_nodes(n, N, i, i1, phi, phix, q, v, w, x, t);
+}
+#else
+#define rs_nodes8 rs_nodes
+#endif
+
+static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int ec, int B,
+                             double *const *state, const double *const *tau_of,
+                             const double *const *Fpc_of, const double *p, double *tau, double *F,
+                             double *q, double *v, double *a, double *work, int *status,
+                             int *iterations, int *failed_point, char *msg, size_t msg_len, int n,
+                             int N, const double *negT, const double *phi, const double *phix,
+                             double *out)
+{
+    if (model == NULL || state == NULL || Fpc_of == NULL || p == NULL || F == NULL ||
+        q == NULL || v == NULL || a == NULL || negT == NULL || phi == NULL || phix == NULL ||
+        out == NULL || B < 0 || n != rk_model_n(model) || N <= 0 ||
+        (rk_model_n_thermal(model) > 0 && (tau_of == NULL || tau == NULL))) {
+        if (msg != NULL && msg_len > 0) {
+            const char text[] = "rs_step_batch: NULL argument, B < 0 or n, N do not fit the model";
+            size_t len = sizeof text < msg_len ? sizeof text : msg_len;
+            memcpy(msg, text, len - 1);
+            msg[len - 1] = '\0';
+        }
+        return RK_ERR_ARG;
+    }
+    const int nT = rk_model_n_thermal(model);
+    const size_t sn = (size_t)n, sN = (size_t)N, row = 3 * sN + 2 * sn;
+    for (int b = 0; b < B; ++b) {
+        if (nT > 0) memcpy(tau + (size_t)b * nT, tau_of[b], (size_t)nT * sizeof(double));
+        memcpy(q + b * sn, state[b], sn * sizeof(double));
+        memcpy(v + b * sn, state[b] + sn, sn * sizeof(double));
+        memcpy(a + b * sn, state[b] + 2 * sn, sn * sizeof(double));
+    }
+    /* F[b] = negT p[b] + Fpc[b], each entry as rs_load computes it */
+    for (int b0 = 0; b0 < B; b0 += RS_MEMBER_BLOCK) {
+        const int b1 = b0 + RS_MEMBER_BLOCK < B ? b0 + RS_MEMBER_BLOCK : B;
+        for (int j = 0; j < n; ++j) {
+            const double *r = negT + (size_t)j * sN;
+            int b = b0;
+#ifdef RS_WIDE
+            if (b1 - b0 == RS_MEMBER_BLOCK) {
+                const double *pb[RS_MEMBER_BLOCK];
+                double s[RS_MEMBER_BLOCK];
+                for (int k = 0; k < RS_MEMBER_BLOCK; ++k) pb[k] = p + (b0 + k) * sN;
+                rs_dot4(r, pb, N, s);
+                for (; b < b1; ++b) F[b * sn + j] = s[b - b0] + Fpc_of[b][j];
+            }
+#endif
+            for (; b < b1; ++b) F[b * sn + j] = rs_dot(r, p + b * sN, N) + Fpc_of[b][j];
+        }
+    }
+    int st = ec ? rk_step_ec_batch(model, opt, B, tau, F, NULL, NULL, q, v, a, work, status,
+                                   iterations, failed_point, msg, msg_len)
+                : rk_step_batch(model, opt, B, tau, F, NULL, NULL, q, v, a, work, status,
+                                iterations, failed_point, msg, msg_len);
+    if (st != RK_OK) return st; /* the members' states are untouched */
+    for (int i0 = 0; i0 < N; i0 += RS_NODE_BLOCK) {
+        const int i1 = i0 + RS_NODE_BLOCK < N ? i0 + RS_NODE_BLOCK : N;
+        for (int b = 0; b < B; ++b) {
+            double *o = out + b * row;
+            rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
+        }
+    }
+    for (int b = 0; b < B; ++b) {
+        double *o = out + b * row + 3 * sN;
+        memcpy(o, q + b * sn, sn * sizeof(double));
+        memcpy(o + sn, v + b * sn, sn * sizeof(double));
+        memcpy(state[b], q + b * sn, sn * sizeof(double));
+        memcpy(state[b] + sn, v + b * sn, sn * sizeof(double));
+        memcpy(state[b] + 2 * sn, a + b * sn, sn * sizeof(double));
+    }
+    return RK_OK;
+}
+
+/*
+ * The fused step of B members of one ROM (rs_step of each, in one call).
+ * state[b] points to member b's live state [3][n] (q, v, a), tau_of[b] to its
+ * thermal coordinates [nT], Fpc_of[b] to its cavity load [n]; p is [B][N].
+ * tau [B][nT], F, q, v, a [B][n] are scratch (the batch as rk_step_batch
+ * takes it), work has rk_work_size_batch(model, B) doubles.  The loads, the
+ * step and the outputs out [B][3N + 2n] are bit for bit each member's rs_step.
+ * All or nothing: if any member fails, no state[b] is written (status,
+ * iterations, *failed_point and msg as from rk_step_batch).
+ */
+int rs_step_batch(const rk_model *model, const rk_options *opt, int B, double *const *state,
+                  const double *const *tau_of, const double *const *Fpc_of, const double *p,
+                  double *tau, double *F, double *q, double *v, double *a, double *work,
+                  int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
+                  int n, int N, const double *negT, const double *phi, const double *phix,
+                  double *out)
+{
+    return rs_step_batch_any(model, opt, 0, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
+                             status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
+                             phix, out);
+}
+
+/* rs_step_batch with the energy-conserving step (rk_step_ec_batch). */
+int rs_step_ec_batch(const rk_model *model, const rk_options *opt, int B, double *const *state,
+                     const double *const *tau_of, const double *const *Fpc_of, const double *p,
+                     double *tau, double *F, double *q, double *v, double *a, double *work,
+                     int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
+                     int n, int N, const double *negT, const double *phi, const double *phix,
+                     double *out)
+{
+    return rs_step_batch_any(model, opt, 1, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
+                             status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
+                             phix, out);
 }

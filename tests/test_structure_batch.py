@@ -1,0 +1,120 @@
+"""The ensemble's batched structure step (``StructureComponent.step_batch``,
+one ``rs_step_batch`` C call for all members): bit for bit each member's own
+fused step for both integrators and for batch sizes that use every blocking
+path of the C loops, and all or nothing when one member fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.errors import ConvergenceError, NonFiniteError
+from components.structure.component import StructureComponent
+
+DT = 1e-5
+
+
+@pytest.fixture(scope="module")
+def rom(rc19_rom_calibrated):
+    return rc19_rom_calibrated
+
+
+def _members(rom, B, integrator="newmark", **kwargs):
+    q0 = np.zeros(rom.n_modes)
+    q0[0] = 0.7 * rom.thickness / np.abs(rom.phi[:, 0]).max()
+    q0[1] = -0.2 * q0[0]
+    members = []
+    for b in range(B):
+        c = StructureComponent(rom, integrator=integrator, name=f"member{b}", **kwargs)
+        s = b / max(B - 1, 1)
+        c.initialize({"delta_T": 20.0 * s, "p_c": 50e3 + 2e3 * s, "q0": q0 * (1 + 0.1 * s)})
+        members.append(c)
+    return members
+
+
+def _pressures(rom, B, k):
+    """(B, N) travelling waves, Pa, a different phase and level per member."""
+    x = rom.nodes[:, 0] / rom.length
+    b = np.arange(B)[:, None]
+    return 48.7e3 + 100.0 * b + 900.0 * np.sin(2 * np.pi * (2 * x - 250.0 * k * DT) + 0.3 * b)
+
+
+@pytest.mark.parametrize("integrator", ["newmark", "energy"])
+@pytest.mark.parametrize("B", [1, 6, 21])
+def test_batch_is_bitwise_each_members_step(rom, integrator, B):
+    """B = 6 and 21 mix full blocks of four members with a remainder (the
+    shared-row load path and the single-member one); a p_c change and a dt
+    change mid-run go through the same per-member arithmetic."""
+    batch, alone = _members(rom, B, integrator), _members(rom, B, integrator)
+    n_steps = 12
+    for k in range(n_steps):
+        P = _pressures(rom, B, k)
+        inputs = {"p": P}
+        if k == 5:
+            inputs["p_c"] = 50.5e3 + 10.0 * np.arange(B)[:, None]
+        dt = 2 * DT if k >= 8 else DT
+        out = StructureComponent.step_batch(batch, k * DT, dt, inputs)
+        assert out["w"].shape == (B, rom.n_nodes) and out["qdot"].shape == (B, rom.n_modes)
+        for b, c in enumerate(alone):
+            o = c.step(k * DT, dt, {name: v[b] for name, v in inputs.items()})
+            for name in o:
+                assert np.array_equal(out[name][b], o[name]), (k, b, name)
+    for a, b in zip(batch, alone, strict=True):
+        sa, sb = a.get_state(), b.get_state()
+        assert sa["n_steps"] == sb["n_steps"] == n_steps and sa["t"] == sb["t"]
+        assert sa["dt"] == sb["dt"] == 2 * DT and sa["p_c"] == sb["p_c"]
+        for key in ("q", "v", "a"):
+            assert np.array_equal(sa[key], sb[key]), key
+        assert a._integ.last_iterations == b._integ.last_iterations >= 1
+
+
+def test_outputs_are_fresh_arrays(rom):
+    batch = _members(rom, 5)
+    first = StructureComponent.step_batch(batch, 0.0, DT, {"p": _pressures(rom, 5, 0)})
+    kept = {k: v.copy() for k, v in first.items()}
+    StructureComponent.step_batch(batch, DT, DT, {"p": _pressures(rom, 5, 1)})
+    for k, v in first.items():
+        assert np.array_equal(v, kept[k]), k
+
+
+def _snapshot(members):
+    return [m.get_state() for m in members]
+
+
+def _unchanged(members, before):
+    for m, s in zip(members, before, strict=True):
+        now = m.get_state()
+        assert now["n_steps"] == s["n_steps"] and now["t"] == s["t"]
+        for key in ("q", "v", "a"):
+            assert np.array_equal(now[key], s[key]), (m.name, key)
+
+
+def test_a_failing_member_fails_the_batch_and_moves_no_one(rom):
+    """A NaN pressure of member 5 (of 9) and a Newton failure of member 6 each
+    raise naming that member and the step; no member advances; the batch then
+    goes on bit for bit."""
+    B = 9
+    batch, alone = _members(rom, B, max_iter=3), _members(rom, B, max_iter=3)
+    for k in range(3):
+        P = _pressures(rom, B, k)
+        StructureComponent.step_batch(batch, k * DT, DT, {"p": P})
+        for b, c in enumerate(alone):
+            c.step(k * DT, DT, {"p": P[b]})
+    before = _snapshot(batch)
+    P = _pressures(rom, B, 3)
+    bad = P.copy()
+    bad[5, 17] = np.nan
+    with pytest.raises(NonFiniteError, match="input 'p' is NaN") as info:
+        StructureComponent.step_batch(batch, 3 * DT, DT, {"p": bad})
+    assert info.value.component == "member5" and info.value.step == 3
+    _unchanged(batch, before)
+    bad = P.copy()
+    bad[6] += 1e9  # 1 GPa: Newton needs 5 iterations, the others 2
+    with pytest.raises(ConvergenceError) as info:
+        StructureComponent.step_batch(batch, 3 * DT, DT, {"p": bad})
+    assert info.value.component == "member6" and info.value.step == 3
+    _unchanged(batch, before)
+    out = StructureComponent.step_batch(batch, 3 * DT, DT, {"p": P})
+    for b, c in enumerate(alone):
+        o = c.step(3 * DT, DT, {"p": P[b]})
+        assert np.array_equal(out["w"][b], o["w"]) and np.array_equal(out["q"][b], o["q"])
