@@ -1,6 +1,7 @@
 """Distributed RC-19 step cost against a bare zenoh ping-pong, ensembles, fault detection.
 
     .venv/bin/python benchmarks/bench_transport.py [--steps 1000] [--repeat 12]
+    .venv/bin/python benchmarks/bench_transport.py --ensembles-only [--repeat 12]
 
 All figures come from one run on this machine, loopback only:
 
@@ -25,7 +26,12 @@ All figures come from one run on this machine, loopback only:
 * ``ensemble B``: per case-step cost with B cases per exchange (B = 1, 8, 64),
   same processes, stacked payloads. Target at 64: <= 15 us. Under it: the
   ping-pong floor of the B-case payloads and the same batched steps in one
-  process, per case-step (their sum bounds the ensemble from below).
+  process, per case-step (their sum bounds the unpipelined ensemble from
+  below). At B = 64 the ensemble also runs pipelined, split into G = 2 and 4
+  groups in flight at once (``run_ensemble(groups=G)``): G = 1, 2, 4 blocks
+  are interleaved ``--repeat`` times on three clusters (each block is one
+  schedule, so the idle clusters stand still); the ratio against G = 1 is the
+  median over the rounds. ``--ensembles-only`` runs just these lines.
 * ``cpu``: CPU time per round trip / step of each process (all its threads,
   zenoh's included), over the same interleaved blocks: where the time goes
   when the cores are saturated.
@@ -205,9 +211,12 @@ def _message_sizes(b: int = 0) -> tuple[int, int]:
 class Distributed:
     """A started cluster with initialized (ensemble) components, stepping on demand."""
 
-    def __init__(self, case, factory: str | None, ensemble: int = 0, segment: int = 0) -> None:
+    def __init__(
+        self, case, factory: str | None, ensemble: int = 0, segment: int = 0, groups: int = 1
+    ) -> None:
         from orchestrator.assembly import fluid_setup, make_rom, structure_setup
         from orchestrator.transport.distributed import Cluster, StreamingLooseScheme
+        from orchestrator.transport.ensemble import group_sizes
 
         self.cluster = Cluster(case, factory=factory).start()
         s, f = self.cluster.handles["structure"], self.cluster.handles["fluid"]
@@ -225,7 +234,8 @@ class Distributed:
         self.n = case.time.n_steps
         # segment > 0: each block of ``segment`` steps is one schedule, so the
         # components stand still between blocks (they would run ahead otherwise)
-        self.scheme = StreamingLooseScheme(self.cluster, kin0, self.n, segment)
+        sizes = group_sizes(b, groups) if ensemble else ()
+        self.scheme = StreamingLooseScheme(self.cluster, kin0, self.n, segment, groups=sizes)
         self.k = 0
         self.dt = case.time.dt
 
@@ -354,6 +364,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000, help="steps per timed block")
     ap.add_argument("--repeat", type=int, default=12, help="interleaved floor/run block pairs")
+    ap.add_argument(
+        "--ensembles-only", action="store_true", help="only the ensemble lines (B = 1, 8, 64)"
+    )
     ap.add_argument("--echo", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
@@ -364,6 +377,9 @@ def main() -> None:
     logging.basicConfig(level=logging.ERROR)
     factory = _factory()
     tmp = Path(tempfile.mkdtemp(prefix="bench-transport-"))
+    if args.ensembles_only:
+        _ensembles(factory, tmp, args.repeat)
+        return
     steps = args.steps
     case = _case(steps * (args.repeat + 3) + 1000, tmp)
     out_size, back_size = _message_sizes()
@@ -445,35 +461,75 @@ def main() -> None:
         "in the orchestrator, off the data path)"
     )
 
+    _ensembles(factory, tmp, args.repeat)
+
+    long = _case(400_000, tmp)
+    for sig in (signal.SIGKILL, signal.SIGSTOP):
+        dt = _detection(long, factory, sig)
+        print(f"detection {sig.name:8s}             {dt:8.2f} s   (target <= 2 s)")
+
+
+def _ensembles(factory: str | None, tmp: Path, repeat: int) -> None:
+    """The ensemble lines: B = 1, 8, 64 cases per exchange; at 64 also pipelined."""
     for b in (1, 8, 64):
         n = max(200, min(3000, 40000 // b))
+        if b == 64:
+            best = _pipelined(factory, tmp, b, n, repeat)
+        else:
+            bcase = _case(3 * n + 400, tmp)
+            ens = Distributed(bcase, factory, ensemble=b)
+            try:
+                ens.block(200)
+                best = min(ens.block(n) for _ in range(2))
+            finally:
+                ens.close()
         bcase = _case(3 * n + 400, tmp)
-        ens = Distributed(bcase, factory, ensemble=b)
-        try:
-            ens.block(200)
-            best = min(ens.block(n) for _ in range(2))
-        finally:
-            ens.close()
         epp = PingPong(*_message_sizes(b))
         try:
             ef = min(epp.block(n) for _ in range(2))
         finally:
             epp.close()
         ip = _in_process_ensemble(bcase, b, n)
-        print(
-            f"ensemble B = {b:2d}                 {best * 1e6 / b:8.1f} us/case-step  "
-            f"({best * 1e6:.0f} us/exchange){'   (target <= 15 at 64)' if b == 64 else ''}"
-        )
+        if b != 64:
+            print(
+                f"ensemble B = {b:2d}                 {best * 1e6 / b:8.1f} us/case-step  "
+                f"({best * 1e6:.0f} us/exchange)"
+            )
         print(
             f"  floor {ef * 1e6 / b:6.1f} + in-process batched step {ip * 1e6 / b:6.1f} = "
             f"{(ef + ip) * 1e6 / b:6.1f} us/case-step (ping-pong of the B = {b} payloads, best; "
             "the same steps in one process)"
         )
 
-    long = _case(400_000, tmp)
-    for sig in (signal.SIGKILL, signal.SIGSTOP):
-        dt = _detection(long, factory, sig)
-        print(f"detection {sig.name:8s}             {dt:8.2f} s   (target <= 2 s)")
+
+def _pipelined(factory: str | None, tmp: Path, b: int, n: int, repeat: int) -> float:
+    """Prints the B = ``b`` ensemble split into G = 1, 2, 4 groups in flight,
+    blocks of ``n`` steps interleaved ``repeat`` times; returns G = 1's best."""
+    counts = (1, 2, 4)
+    bcase = _case(n * (repeat + 2) + 400, tmp)
+    clusters: dict[int, Distributed] = {}
+    per: dict[int, list[float]] = {g: [] for g in counts}
+    try:
+        for g in counts:
+            # a block of n steps is one schedule: the other clusters stand still
+            clusters[g] = Distributed(bcase, factory, ensemble=b, segment=n, groups=g)
+            clusters[g].block(n)  # warm-up
+        for _ in range(repeat):
+            for g in counts:
+                per[g].append(clusters[g].block(n))
+    finally:
+        for c in clusters.values():
+            c.close()
+    for g in counts:
+        ratios = sorted(x / y for x, y in zip(per[g], per[1], strict=True))
+        best, med = min(per[g]), float(np.median(per[g]))
+        note = "   (target <= 15)" if g == counts[-1] else ""
+        print(
+            f"ensemble B = {b:2d}, G = {g}          {best * 1e6 / b:8.1f} us/case-step  "
+            f"(best; median {med * 1e6 / b:.1f}; {best * 1e6:.0f} us/exchange; "
+            f"G/G=1 median {float(np.median(ratios)):.2f} over {len(ratios)} rounds){note}"
+        )
+    return min(per[1])
 
 
 if __name__ == "__main__":

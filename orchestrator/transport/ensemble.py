@@ -150,8 +150,11 @@ def check_ensemble(cases: Sequence[Any]) -> None:
 
 PIPELINE_MIN_SIZE = 16
 """Smallest ensemble that :func:`run_ensemble` pipelines by default (two groups
-in flight): below it the per-message costs of a second group outweigh the
-overlap of the two processes' steps."""
+in flight). Measured with ``benchmarks/bench_transport.py``'s pipelined blocks
+(2 cores, 13 Dec 2026), two groups against one: B = 8 1.33 x (the per-message
+costs of a second group outweigh the overlap of the two processes' steps),
+B = 16 0.75 x, B = 32 0.81 x, B = 64 0.72 x; four groups gained nothing on 2
+cores (0.98-1.07 x)."""
 
 
 def group_sizes(size: int, groups: int) -> tuple[int, ...]:

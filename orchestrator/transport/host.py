@@ -607,8 +607,10 @@ class ComponentHost:
                 self._publish(
                     s.k0, s.dt, {n: v[a:b] for n, v in self._last_outputs.items()}, s.send, g
                 )
-        self._published = None
-        self._last_outputs = None  # the groups are at different steps until the end
+            self._published = (s.k0, s.groups)
+        if s.n_steps:  # the groups are at different steps until the end
+            self._published = None
+            self._last_outputs = None
         last: list[Fields] = [{} for _ in spans]
         recv = self._data.recv
         for k in range(s.k0, s.k0 + s.n_steps):
