@@ -181,3 +181,45 @@ def test_groups_that_do_not_split_the_ensemble_are_rejected_naming_them(
     with pytest.raises(ProtocolError, match=r"schedule groups \[2, 2\] do not split the ensemble"):
         run_ensemble(cases, groups=2)
     assert not serve_children()
+
+
+@pytest.mark.timeout(90)
+def test_grouped_schedules_chain_at_segment_boundaries_bit_for_bit(
+    tmp_path, rom_file, singles
+) -> None:
+    """Schedules of 100 steps (checkpoint segments), 2 uneven groups: each ends
+    with both groups at the same step, the next one picks up the messages the
+    leader published at its end, and the states between schedules (what a
+    checkpoint takes) are the single runs' states at that step."""
+    import numpy as np
+
+    from orchestrator.assembly import fluid_setup, make_rom, structure_setup
+    from orchestrator.transport.distributed import Cluster, StreamingLooseScheme
+
+    cases = [_case(tmp_path, rom_file, f"c{b}", extra=LOADS[b], placement=SPAWN) for b in range(3)]
+    rom = make_rom(cases[0])
+    with Cluster(cases[0]) as cluster:
+        s, f = cluster.handles["structure"], cluster.handles["fluid"]
+        s.ensemble(3)
+        f.ensemble(3)
+        static = f.initialize({"members": [fluid_setup(c, rom.nodes) for c in cases]})
+        kin0 = s.initialize(
+            {
+                "members": [
+                    structure_setup(c, {k: v[b] for k, v in static.items()}, rom.n_modes)
+                    for b, c in enumerate(cases)
+                ]
+            }
+        )
+        dt = cases[0].time.dt
+        scheme = StreamingLooseScheme(cluster, kin0, STEPS, 100, groups=(2, 1))
+        q = []
+        for k in range(STEPS):
+            q.append(np.array(scheme.advance(k, k * dt, dt)["q"]))
+            if (k + 1) % 100 == 0 and k + 1 < STEPS:
+                full = scheme.get_state()["kinematics"]  # the structure's outputs, joined
+                assert full["q"].tobytes() == q[-1].tobytes()
+    got = np.stack(q)  # (steps, B, n)
+    for b in range(3):
+        assert got[:, b].tobytes() == singles[b].q[1:].tobytes(), b
+    assert not serve_children()
