@@ -89,6 +89,9 @@ def bench(rom: Rom, B: int, n_steps: int, repeats: int, integrator: str) -> dict
             for b, m in enumerate(alone):
                 m.step(k * dt, dt, {"p": row[b]})
 
+    restart()
+    run_batch()  # warm-up: first-call costs (caches, page faults) stay out
+    run_single()
     tb, ts = [], []
     for _ in range(repeats):  # interleaved: both paths see the same machine load
         restart()

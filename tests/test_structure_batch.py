@@ -42,9 +42,10 @@ def _pressures(rom, B, k):
 @pytest.mark.parametrize("integrator", ["newmark", "energy"])
 @pytest.mark.parametrize("B", [1, 6, 21])
 def test_batch_is_bitwise_each_members_step(rom, integrator, B):
-    """B = 6 and 21 mix full blocks of four members with a remainder (the
-    shared-row load path and the single-member one); a p_c change and a dt
-    change mid-run go through the same per-member arithmetic."""
+    """B = 6 takes the four-wide loops, B = 21 the 8-wide ones where the CPU
+    has them (five blocks of four members sharing each row of -T, and one
+    member alone); a p_c change and a dt change mid-run go through the same
+    per-member arithmetic."""
     batch, alone = _members(rom, B, integrator), _members(rom, B, integrator)
     n_steps = 12
     for k in range(n_steps):

@@ -752,6 +752,8 @@ class BatchNewmark:
 
 
 _INTEG = operator.attrgetter("_integ")
+# CPython's reference count; elsewhere every step gets a new outputs array
+_refcount = getattr(sys, "getrefcount", lambda obj: 3)
 
 
 class BatchStep:
@@ -796,6 +798,10 @@ class BatchStep:
         surface = members[0]._surface
         negT, _, phi, phix = surface._keep
         self._out_size = surface.out.size
+        # the outputs array of the last step, refilled when nobody holds it any
+        # more (a fresh 1.3 MB array per step at B = 64 costs about 1 us per
+        # member in page faults)
+        self._out: np.ndarray | None = None
         lib = k.lib
         self._call = lib.rs_step_ec_batch if integs[0].scheme == "energy" else lib.rs_step_batch
         self._head = (
@@ -879,7 +885,10 @@ class BatchStep:
             if integ.dt != dt:
                 integ.set_dt(dt)
         self.opts.dt = integs[0]._opts.dt
-        out = np.empty((B, self._out_size))
+        out = self._out
+        if out is None or _refcount(out) > 2:  # 2: self._out and the argument
+            # the last outputs are still held by someone: they stay as they are
+            out = self._out = np.empty((B, self._out_size))
         st = self._call(*self._head, p.ctypes.data, *self._tail, out.ctypes.data)
         if st:
             b = self.failed.value

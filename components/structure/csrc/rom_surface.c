@@ -144,6 +144,9 @@ int rs_step_ec(const rk_model *model, const rk_options *opt, const double *tau, 
  * and phix (about 15 kB), stay in L1 while the members of the block use them. */
 #define RS_MEMBER_BLOCK 4
 #define RS_NODE_BLOCK 64 /* a multiple of 32: the vector/scalar split of rs_nodes */
+/* The 8-wide paths from this many members on (below, they were measured no
+ * faster than the four-wide loops). */
+#define RS_WIDE_MIN 8
 
 #if defined(RS_HAVE_VEC) && defined(__AVX512F__)
 /* With 32 vector registers: one row of negT against four members at a time
@@ -249,7 +252,7 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
             const double *r = negT + (size_t)j * sN;
             int b = b0;
 #ifdef RS_WIDE
-            if (b1 - b0 == RS_MEMBER_BLOCK) {
+            if (B >= RS_WIDE_MIN && b1 - b0 == RS_MEMBER_BLOCK) {
                 const double *pb[RS_MEMBER_BLOCK];
                 double s[RS_MEMBER_BLOCK];
                 for (int k = 0; k < RS_MEMBER_BLOCK; ++k) pb[k] = p + (b0 + k) * sN;
@@ -269,7 +272,10 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
         const int i1 = i0 + RS_NODE_BLOCK < N ? i0 + RS_NODE_BLOCK : N;
         for (int b = 0; b < B; ++b) {
             double *o = out + b * row;
-            rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
+            if (B >= RS_WIDE_MIN)
+                rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
+            else
+                rs_nodes(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
         }
     }
     for (int b = 0; b < B; ++b) {
