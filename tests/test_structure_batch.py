@@ -60,6 +60,7 @@ def test_batch_is_bitwise_each_members_step(rom, integrator, B):
             o = c.step(k * DT, dt, {name: v[b] for name, v in inputs.items()})
             for name in o:
                 assert np.array_equal(out[name][b], o[name]), (k, b, name)
+        del out  # nobody holds the outputs: the next step refills the same array
     for a, b in zip(batch, alone, strict=True):
         sa, sb = a.get_state(), b.get_state()
         assert sa["n_steps"] == sb["n_steps"] == n_steps and sa["t"] == sb["t"]
@@ -69,11 +70,21 @@ def test_batch_is_bitwise_each_members_step(rom, integrator, B):
         assert a._integ.last_iterations == b._integ.last_iterations >= 1
 
 
-def test_outputs_are_fresh_arrays(rom):
-    batch = _members(rom, 5)
-    first = StructureComponent.step_batch(batch, 0.0, DT, {"p": _pressures(rom, 5, 0)})
+def test_outputs_held_by_the_caller_stay_as_they_were(rom):
+    """The outputs array is refilled only once nobody holds the last one: a
+    kept result, or a single kept field, is never overwritten."""
+    B = 9
+    batch = _members(rom, B)
+    first = StructureComponent.step_batch(batch, 0.0, DT, {"p": _pressures(rom, B, 0)})
     kept = {k: v.copy() for k, v in first.items()}
-    StructureComponent.step_batch(batch, DT, DT, {"p": _pressures(rom, 5, 1)})
+    second = StructureComponent.step_batch(batch, DT, DT, {"p": _pressures(rom, B, 1)})
+    for k, v in first.items():
+        assert np.array_equal(v, kept[k]), k
+    w2 = second["w"]
+    w2_kept = w2.copy()
+    del second
+    third = StructureComponent.step_batch(batch, 2 * DT, DT, {"p": _pressures(rom, B, 2)})
+    assert np.array_equal(w2, w2_kept) and not np.array_equal(third["w"], w2)
     for k, v in first.items():
         assert np.array_equal(v, kept[k]), k
 

@@ -753,7 +753,7 @@ class BatchNewmark:
 
 _INTEG = operator.attrgetter("_integ")
 # CPython's reference count; elsewhere every step gets a new outputs array
-_refcount = getattr(sys, "getrefcount", lambda obj: 3)
+_refcount = getattr(sys, "getrefcount", lambda obj: 4)
 
 
 class BatchStep:
@@ -886,7 +886,7 @@ class BatchStep:
                 integ.set_dt(dt)
         self.opts.dt = integs[0]._opts.dt
         out = self._out
-        if out is None or _refcount(out) > 2:  # 2: self._out and the argument
+        if out is None or _refcount(out) > 3:  # 3: self._out, out and the argument
             # the last outputs are still held by someone: they stay as they are
             out = self._out = np.empty((B, self._out_size))
         st = self._call(*self._head, p.ctypes.data, *self._tail, out.ctypes.data)
