@@ -270,6 +270,10 @@ class StructureComponent:
         are stepped one by one. A step is all or nothing: on failure no member
         advances.
         """
+        if len(members) == 1 and all(np.shape(v)[:1] == (1,) for v in inputs.values()):
+            # one member: its own step is the batch (and cheaper than gathering)
+            out = members[0].step(t, dt, {k: v[0] for k, v in inputs.items()})
+            return {k: v[None] for k, v in out.items()}
         from components.structure.kernel import BatchStep
 
         batch = BatchStep.cached(members)  # members checked when it was built
