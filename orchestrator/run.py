@@ -71,7 +71,7 @@ class Result:
         return self.rundir / RESULTS_FILE
 
 
-def _lock_rundir(rundir: Path):
+def lock_run_directory(rundir: Path):
     """Hold an exclusive lock on ``rundir/run.lock`` for this process's lifetime of
     the returned file (released on close or when the process dies, even by
     SIGKILL). HDF5's own lock is dropped by a SWMR writer, so this is what stops
@@ -95,7 +95,25 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _recorder_kwargs(case: Case, asm: Assembly) -> dict[str, Any]:
+def write_run_inputs(case: Case, rom: Any, rundir: Path) -> None:
+    """Write what a run directory holds besides its results, each file atomically:
+    ``case.toml`` (as given), ``case.json`` (as run: overrides applied, paths
+    resolved) and ``rom.h5`` (the ROM the run used)."""
+    from components.structure.romfile import save_rom
+
+    _write_atomic(rundir / "case.toml", case.source_text)
+    _write_atomic(rundir / "case.json", case.model_dump_json(indent=1))
+    tmp_rom = rundir / "rom.tmp.h5"
+    save_rom(rom, tmp_rom)
+    os.replace(tmp_rom, rundir / "rom.h5")
+
+
+def recorder_options(case: Case, asm: Any) -> dict[str, Any]:
+    """The keyword arguments of :meth:`Recorder.create` for ``case``.
+
+    ``asm`` is an :class:`~orchestrator.assembly.Assembly` or anything with its
+    ``rom``, ``probes`` and ``p_c`` (Pa) attributes (an ensemble member).
+    """
     out = case.output
     return dict(
         probes=asm.probes,
@@ -160,7 +178,7 @@ def _march(case: Case, asm: Assembly, rec: Recorder, rundir: Path, start: int) -
     return {"loop_seconds": wall, "steps_this_segment": steps_done}
 
 
-def _finish(
+def finish_run(
     case: Case,
     rec: Recorder,
     rundir: Path,
@@ -169,6 +187,9 @@ def _finish(
     timing: dict[str, Any],
     setup_seconds: float,
 ) -> dict[str, Any]:
+    """Close the record of a run with ``status`` (``completed``, ``failed`` or
+    ``interrupted``) and its timing, write ``summary.json`` (and the plots when
+    the case asks for them) and return the summary."""
     from analysis.report import write_summary
 
     rec.flush()
@@ -205,7 +226,7 @@ def _execute(
             "steps_this_segment": rec.rows + rec.buffered - 1 - start,
         }
     try:
-        summary = _finish(case, rec, rundir, status, message, timing, setup_seconds)
+        summary = finish_run(case, rec, rundir, status, message, timing, setup_seconds)
     finally:
         asm.terminate()
     if error is not None:
@@ -263,21 +284,15 @@ def start_run(case: Case, asm: Assembly, rundir: str | Path | None, setup_starte
     setup_started : float
         ``time.perf_counter()`` when the setup began (for the timing record).
     """
-    from components.structure.romfile import save_rom
-
     rundir = Path(rundir) if rundir is not None else case.run_directory
     try:
         rundir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SetupError("output.directory", f"cannot create {str(rundir)!r}: {exc}") from None
-    with _lock_rundir(rundir):  # first, so a directory in use is refused untouched
-        rec = Recorder.create(rundir / RESULTS_FILE, **_recorder_kwargs(case, asm))
+    with lock_run_directory(rundir):  # first, so a directory in use is refused untouched
+        rec = Recorder.create(rundir / RESULTS_FILE, **recorder_options(case, asm))
         (rundir / CHECKPOINT_FILE).unlink(missing_ok=True)
-        _write_atomic(rundir / "case.toml", case.source_text)
-        _write_atomic(rundir / "case.json", case.model_dump_json(indent=1))
-        tmp_rom = rundir / "rom.tmp.h5"
-        save_rom(asm.rom, tmp_rom)
-        os.replace(tmp_rom, rundir / "rom.h5")
+        write_run_inputs(case, asm.rom, rundir)
         k0 = asm.kinematics0
         rec.append(0.0, k0["q"], k0["qdot"])
         return _execute(case, asm, rec, rundir, 0, _time.perf_counter() - setup_started)
@@ -289,9 +304,9 @@ def continue_run(
     """Continue the time loop of ``rundir`` from ``checkpoint``, with ``asm``
     already restored from it (components and scheme); shared by :func:`resume`
     and the distributed resume. Parameters as :func:`start_run`."""
-    with _lock_rundir(rundir):
+    with lock_run_directory(rundir):
         rec = Recorder.continue_from(
-            rundir / RESULTS_FILE, checkpoint.step + 1, **_recorder_kwargs(case, asm)
+            rundir / RESULTS_FILE, checkpoint.step + 1, **recorder_options(case, asm)
         )
         logger.info("resuming %s at step %d (t = %.6f s)", rundir, checkpoint.step, checkpoint.time)
         elapsed = _time.perf_counter() - setup_started

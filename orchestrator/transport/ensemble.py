@@ -216,11 +216,10 @@ def run_ensemble(
     SimulationError
         A failure of any member stops all of them (each record is kept).
     """
-    import os
+    import contextlib
     import time as _time
 
     from components.errors import SimulationError
-    from components.structure.romfile import save_rom
     from orchestrator import run as local
     from orchestrator.assembly import fluid_setup, make_rom, structure_setup
     from orchestrator.probes import ProbeSet
@@ -236,6 +235,7 @@ def run_ensemble(
     t_setup = _time.perf_counter()
     cluster = Cluster(base, run_id=run_id, factory=factory)
     recs: list[Any] = []
+    locks = contextlib.ExitStack()
     try:
         cluster.start()
         structure, fluid = cluster.handles["structure"], cluster.handles["fluid"]
@@ -258,12 +258,10 @@ def run_ensemble(
             holder = _Setup(rom, probes, setups[b]["p_c"])
             rundir = c.run_directory
             rundir.mkdir(parents=True, exist_ok=True)
-            local._write_atomic(rundir / "case.toml", c.source_text)
-            local._write_atomic(rundir / "case.json", c.model_dump_json(indent=1))
-            tmp_rom = rundir / "rom.tmp.h5"
-            save_rom(rom, tmp_rom)
-            os.replace(tmp_rom, rundir / "rom.h5")
-            rec = Recorder.create(rundir / RESULTS_FILE, **local._recorder_kwargs(c, holder))
+            # held until the ensemble ends: another run must not truncate a live record
+            locks.enter_context(local.lock_run_directory(rundir))
+            rec = Recorder.create(rundir / RESULTS_FILE, **local.recorder_options(c, holder))
+            local.write_run_inputs(c, rom, rundir)
             rec.append(0.0, kin0["q"][b], kin0["qdot"][b])
             recs.append(rec)
             rundirs.append(rundir)
@@ -280,13 +278,13 @@ def run_ensemble(
         except SimulationError as exc:
             timing = {"loop_seconds": _time.perf_counter() - t0, "steps_this_segment": k}
             for c, rec, rundir in zip(cases, recs, rundirs, strict=True):
-                local._finish(c, rec, rundir, "failed", str(exc), timing, setup_s)
+                local.finish_run(c, rec, rundir, "failed", str(exc), timing, setup_s)
             recs = []
             raise
         timing = {"loop_seconds": _time.perf_counter() - t0, "steps_this_segment": n}
         results = []
         for c, rec, rundir in zip(cases, recs, rundirs, strict=True):
-            summary = local._finish(c, rec, rundir, "completed", "", timing, setup_s)
+            summary = local.finish_run(c, rec, rundir, "completed", "", timing, setup_s)
             results.append(local.Result(rundir, "completed", int(summary["steps"]), summary))
         recs = []
         return results
@@ -297,10 +295,11 @@ def run_ensemble(
             except Exception:  # noqa: BLE001 - the original error matters more
                 pass
         cluster.close()
+        locks.close()
 
 
 class _Setup:
-    """What :func:`orchestrator.run._recorder_kwargs` reads from an assembly."""
+    """What :func:`orchestrator.run.recorder_options` reads from an assembly."""
 
     def __init__(self, rom: Any, probes: Any, p_c: float) -> None:
         self.rom = rom
