@@ -297,6 +297,51 @@ class NewmarkNewton(NewmarkBase):
         self._M = self.rom.M
         self._D = self.rom.damping()
 
+    def _newton(
+        self,
+        system: Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None, float]],
+        x: np.ndarray,
+        scale0: float,
+    ) -> tuple[np.ndarray, int, float]:
+        """Newton on the end-of-step coordinates ``x`` from the predictor.
+
+        ``system(x, refresh)`` gives the residual, the Newton matrix when
+        ``refresh`` (else None) and the residual size for error messages. The
+        LU is refreshed every iterate except after an increment below
+        sqrt(tol) relative (the terminal iteration reuses it). Returns the
+        converged ``x``, the iteration count and the last residual size.
+        """
+        refresh_tol = np.sqrt(self.tol)
+        refresh = True
+        lu = None
+        res = 0.0
+        inc = 0.0
+        for it in range(1, self.max_iter + 1):
+            R, J, res = system(x, refresh)
+            if J is not None:
+                lu = lu_factor(J, check_finite=False)
+                if not np.all(np.isfinite(lu[0])) or np.any(np.diag(lu[0]) == 0.0):
+                    raise ConvergenceError(
+                        f"singular Newton matrix at iteration {it}", residual=res
+                    )
+            dq = lu_solve(lu, -R, check_finite=False)
+            x = x + dq
+            if not np.all(np.isfinite(x)):
+                raise ConvergenceError(
+                    f"Newton iterate became non-finite at iteration {it}", residual=res
+                )
+            dmax = np.abs(dq).max()
+            scale = max(np.abs(x).max(), scale0)
+            inc = dmax / scale if scale > 0 else 0.0
+            if dmax <= self.tol * scale:
+                return x, it, res
+            refresh = dmax > refresh_tol * scale
+        raise ConvergenceError(
+            f"Newton did not converge in {self.max_iter} iterations "
+            f"(increment {inc:.3e} > tol {self.tol:.3e})",
+            residual=res,
+        )
+
     def _initial_acceleration(self, F: np.ndarray) -> np.ndarray:
         rhs = F - self._D @ self.v - self._force.force(self.q)
         if self.load is not None:
@@ -318,14 +363,8 @@ class NewmarkNewton(NewmarkBase):
         q, v, a = self.q, self.v, self.a
         M, D = self._M, self._D
         J0 = c0 * M + c1 * D
-        qn = q + dt * v + 0.5 * dt * dt * a
-        scale0 = np.abs(q).max()
-        refresh_tol = np.sqrt(self.tol)
-        refresh = True
-        lu = None
-        res = 0.0
-        inc = 0.0
-        for it in range(1, self.max_iter + 1):
+
+        def system(qn: np.ndarray, refresh: bool) -> tuple[np.ndarray, np.ndarray | None, float]:
             an = c0 * (qn - q) - b1 * v - b2 * a
             vn = v + dt * ((1.0 - gamma) * a + gamma * an)
             if refresh:
@@ -337,34 +376,14 @@ class NewmarkNewton(NewmarkBase):
                 G, Gq, Gv = (np.asarray(x, dtype=np.float64) for x in self.load(qn, vn))
                 _check_load(G, Gq, Gv, self.n)
                 R -= G
-            res = float(np.abs(R).max())
+            J = None
             if refresh:
                 J = J0 + Kt
                 if self.load is not None:
                     J -= Gq + c1 * Gv
-                lu = lu_factor(J, check_finite=False)
-                if not np.all(np.isfinite(lu[0])) or np.any(np.diag(lu[0]) == 0.0):
-                    raise ConvergenceError(
-                        f"singular Newton matrix at iteration {it}", residual=res
-                    )
-            dq = lu_solve(lu, -R, check_finite=False)
-            qn = qn + dq
-            if not np.all(np.isfinite(qn)):
-                raise ConvergenceError(
-                    f"Newton iterate became non-finite at iteration {it}", residual=res
-                )
-            dmax = np.abs(dq).max()
-            scale = max(np.abs(qn).max(), scale0)
-            inc = dmax / scale if scale > 0 else 0.0
-            if dmax <= self.tol * scale:
-                break
-            refresh = dmax > refresh_tol * scale
-        else:
-            raise ConvergenceError(
-                f"Newton did not converge in {self.max_iter} iterations "
-                f"(increment {inc:.3e} > tol {self.tol:.3e})",
-                residual=res,
-            )
+            return R, J, float(np.abs(R).max())
+
+        qn, it, _ = self._newton(system, q + dt * v + 0.5 * dt * dt * a, np.abs(q).max())
         an = c0 * (qn - q) - b1 * v - b2 * a
         self.v = v + dt * ((1.0 - gamma) * a + gamma * an)
         self.a = an
@@ -394,14 +413,8 @@ class EnergyNewmark(NewmarkNewton):
         f0 = force.force(q0)
         P0 = M @ a0 + D @ v0 + f0  # F0 + G0, carried by the consistent acceleration
         J0 = (2.0 / (dt * dt)) * M + D / dt
-        q1 = q0 + dt * v0 + 0.5 * dt * dt * a0
-        scale0 = np.abs(q0).max()
-        refresh_tol = np.sqrt(self.tol)
-        refresh = True
-        lu = None
-        res = 0.0
-        inc = 0.0
-        for it in range(1, self.max_iter + 1):
+
+        def system(q1: np.ndarray, refresh: bool) -> tuple[np.ndarray, np.ndarray | None, float]:
             v1 = 2.0 * (q1 - q0) / dt - v0
             qm = 0.5 * (q0 + q1)
             if refresh:
@@ -416,34 +429,15 @@ class EnergyNewmark(NewmarkNewton):
                 _check_load(G, Gq, Gv, self.n)
                 load = load + G
             R = M @ (v1 - v0) / dt + D @ (v0 + v1) / 2.0 + fbar - load / 2.0
-            res = 2.0 * float(np.abs(R).max())  # in the units of F, as NewmarkNewton
+            J = None
             if refresh:
                 J = J0 + (2.0 * Km + K1) / 6.0
                 if self.load is not None:
                     J -= (Gq + (2.0 / dt) * Gv) / 2.0
-                lu = lu_factor(J, check_finite=False)
-                if not np.all(np.isfinite(lu[0])) or np.any(np.diag(lu[0]) == 0.0):
-                    raise ConvergenceError(
-                        f"singular Newton matrix at iteration {it}", residual=res
-                    )
-            dq = lu_solve(lu, -R, check_finite=False)
-            q1 = q1 + dq
-            if not np.all(np.isfinite(q1)):
-                raise ConvergenceError(
-                    f"Newton iterate became non-finite at iteration {it}", residual=res
-                )
-            dmax = np.abs(dq).max()
-            scale = max(np.abs(q1).max(), scale0)
-            inc = dmax / scale if scale > 0 else 0.0
-            if dmax <= self.tol * scale:
-                break
-            refresh = dmax > refresh_tol * scale
-        else:
-            raise ConvergenceError(
-                f"Newton did not converge in {self.max_iter} iterations "
-                f"(increment {inc:.3e} > tol {self.tol:.3e})",
-                residual=res,
-            )
+            # in the units of F, as NewmarkNewton
+            return R, J, 2.0 * float(np.abs(R).max())
+
+        q1, it, res = self._newton(system, q0 + dt * v0 + 0.5 * dt * dt * a0, np.abs(q0).max())
         v1 = 2.0 * (q1 - q0) / dt - v0
         rhs = F - D @ v1 - force.force(q1)
         if self.load is not None:
