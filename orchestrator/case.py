@@ -318,6 +318,8 @@ class Tls(_Section):
     listener refuses a peer whose certificate ``root_ca`` did not sign).
     """
 
+    _FILES = ("root_ca", "certificate", "private_key")
+
     root_ca: str
     certificate: str | None = None
     private_key: str | None = None
@@ -332,11 +334,10 @@ class Tls(_Section):
         return _resolve(v, info)
 
     @model_validator(mode="after")
-    def _files(self) -> Tls:
-        for key in ("root_ca", "certificate", "private_key"):
-            path = getattr(self, key)
-            if path is not None and not Path(path).is_file():
-                raise _KeyError(key, f"file not found: {path}")
+    def _pairs(self) -> Tls:
+        # The files themselves are checked where they are used: for a spawned
+        # component when the case is read (see Placement), for a remote one by
+        # the process that opens its session (each host holds only its own key).
         if (self.certificate is None) != (self.private_key is None):
             missing = "private_key" if self.private_key is None else "certificate"
             raise _KeyError(missing, "certificate and private_key go together")
@@ -420,8 +421,13 @@ class Placement(_Section):
             raise _KeyError(
                 "router", f"{self.router!r} is one of the component's own listen endpoints"
             )
-        if self.access_control is not None and not Path(self.access_control).is_file():
-            raise _KeyError("access_control", f"file not found: {self.access_control}")
+        if self.where == "spawn":  # this host starts the process: its files must be here
+            files = [("access_control", self.access_control)]
+            if self.tls is not None:
+                files += [(f"tls.{k}", getattr(self.tls, k)) for k in self.tls._FILES]
+            for key, path in files:
+                if path is not None and not Path(path).is_file():
+                    raise _KeyError(key, f"file not found: {path}")
         return self
 
 

@@ -14,7 +14,7 @@ import pytest
 from components.errors import SetupError
 from orchestrator.case import parse_case
 from orchestrator.cli import EXIT_SETUP, main
-from orchestrator.transport.session import SessionSettings, build_config
+from orchestrator.transport.session import SessionSettings, TlsSettings, build_config
 
 TLS = 'tls = { root_ca = "ca.pem", certificate = "c.pem", private_key = "k.pem" }\n'
 
@@ -91,17 +91,6 @@ BAD = [
         "write it as tls/127.0.0.1:7451",
     ),
     (
-        'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "none.pem" }\n',
-        "components.structure.tls.root_ca",
-        "file not found",
-    ),
-    (
-        'endpoints = ["tls/127.0.0.1:7451"]\n'
-        'tls = { root_ca = "ca.pem", certificate = "none.pem", private_key = "k.pem" }\n',
-        "components.structure.tls.certificate",
-        "file not found",
-    ),
-    (
         'endpoints = ["tls/127.0.0.1:7451"]\ntls = { root_ca = "ca.pem", certificate = "c.pem" }\n',
         "components.structure.tls.private_key",
         "go together",
@@ -123,11 +112,6 @@ BAD = [
     ),
     (f'endpoints = ["tls/127.0.0.1:7451"]\n{TLS}', "components.fluid.tls", "is required"),
     # ACL file, timeouts
-    (
-        'endpoints = ["tcp/127.0.0.1:7451"]\naccess_control = "none.json5"\n',
-        "components.structure.access_control",
-        "file not found",
-    ),
     (
         'endpoints = ["tcp/127.0.0.1:7451"]\ntimeout_s = 0.0\n',
         "components.structure.timeout_s",
@@ -162,6 +146,58 @@ def test_bad_transport_settings_name_the_key(pki, structure, field, words) -> No
         parse_case(_two(structure), pki)
     assert info.value.field == field, info.value
     assert words in info.value.message, info.value
+
+
+MISSING_FILES = [
+    ('tls = { root_ca = "none.pem" }\n', "tls.root_ca"),
+    (
+        'tls = { root_ca = "ca.pem", certificate = "none.pem", private_key = "k.pem" }\n',
+        "tls.certificate",
+    ),
+    ('access_control = "none.json5"\n', "access_control"),
+]
+
+
+def _spawned(structure: str) -> str:
+    fluid = TLS if "tls" in structure else ""
+    return (
+        f'[components.structure]\nwhere = "spawn"\n{structure}'
+        f'[components.fluid]\nwhere = "spawn"\n{fluid}'
+    )
+
+
+@pytest.mark.parametrize("structure, key", MISSING_FILES)
+def test_missing_files_of_a_spawned_component(pki, structure, key) -> None:
+    """This host starts a spawned component: its files must be here when the case is read."""
+    with pytest.raises(SetupError) as info:
+        parse_case(_spawned(structure), pki)
+    assert info.value.field == f"components.structure.{key}", info.value
+    assert "file not found" in info.value.message, info.value
+
+
+@pytest.mark.parametrize("structure, key", MISSING_FILES)
+def test_missing_files_of_a_remote_component_are_its_hosts_business(pki, structure, key) -> None:
+    """A remote component's key lives on its own host: the case reads anywhere (the
+    other hosts of a multi-host run do not hold it), and the process that opens a
+    session with it names the missing file."""
+    proto = "tls" if "tls" in structure else "tcp"
+    fluid = f'endpoints = ["{proto}/127.0.0.1:7452"]\n' + (TLS if proto == "tls" else "")
+    case = parse_case(_two(f'endpoints = ["{proto}/127.0.0.1:7451"]\n{structure}', fluid), pki)
+    placement = case.components.structure
+    settings = SessionSettings(
+        tls=None
+        if placement.tls is None
+        else TlsSettings(
+            root_ca=placement.tls.root_ca,
+            certificate=placement.tls.certificate,
+            private_key=placement.tls.private_key,
+        ),
+        access_control=placement.access_control,
+    )
+    with pytest.raises(SetupError) as info:
+        build_config(settings)
+    assert info.value.field == key, info.value
+    assert "not found" in info.value.message, info.value
 
 
 @pytest.mark.parametrize(
