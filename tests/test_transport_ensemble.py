@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from components.errors import ComponentDiedError, ProtocolError, SetupError
@@ -223,3 +224,43 @@ def test_grouped_schedules_chain_at_segment_boundaries_bit_for_bit(
     for b in range(3):
         assert got[:, b].tobytes() == singles[b].q[1:].tobytes(), b
     assert not serve_children()
+
+
+def _structure_group(rom, size: int, start: int, **kwargs):
+    """Members ``start .. size - 1`` of an in-process ensemble of structures
+    (all named ``"structure"``, as in a run), stepped once so that the batched
+    C step is the one in use."""
+    from components.structure.component import StructureComponent
+    from orchestrator.transport.ensemble import Ensemble
+
+    members = []
+    for b in range(size):
+        c = StructureComponent(rom, **kwargs)
+        c.initialize({"delta_T": 2.0 * b, "p_c": 50e3 + 100.0 * b})
+        members.append(c)
+    group = Ensemble(members).group(start, size)
+    p = np.full((group.size, rom.n_nodes), 49e3)
+    group.step(0.0, 1e-5, {"p": p})
+    return group, p
+
+
+def test_a_failing_member_of_a_batched_group_is_named_by_its_ensemble_index(
+    rc19_rom_calibrated,
+) -> None:
+    """Member 9 of 12 is the 4th of group 6..11: a NaN pressure and a Newton
+    failure name member 9 (not the batch-local point 3) with the step."""
+    from components.errors import ConvergenceError, NonFiniteError
+
+    group, p = _structure_group(rc19_rom_calibrated, 12, 6, max_iter=3)
+    bad = p.copy()
+    bad[3, 17] = np.nan
+    with pytest.raises(NonFiniteError, match=r"ensemble member 9: .*input 'p' is NaN") as info:
+        group.step(1e-5, 1e-5, {"p": bad})
+    assert info.value.step == 1 and "point" not in str(info.value)
+    bad = p.copy()
+    bad[3] += 1e9  # 1 GPa: Newton needs more than 3 iterations
+    with pytest.raises(ConvergenceError, match=r"ensemble member 9: ") as info:
+        group.step(1e-5, 1e-5, {"p": bad})
+    assert "point 3" not in str(info.value)
+    # a later located error keeps the member's name
+    assert "ensemble member 9" in str(info.value.locate(5, 5e-5, replace=True))

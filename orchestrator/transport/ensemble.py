@@ -16,13 +16,14 @@ the per-member loop.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from components.contract import Component, Description, Fields, FieldSpec, State
-from components.errors import ProtocolError, SimulationError
+from components.errors import NonFiniteError, ProtocolError, SimulationError
 
 
 class Ensemble:
@@ -87,15 +88,49 @@ class Ensemble:
                     f"ensemble input {name!r}: shape {a.shape} has no leading axis of {self.size}"
                 )
         if self._batch is not None:
-            return dict(self._batch(self.members, t, dt, inputs))
+            try:
+                return dict(self._batch(self.members, t, dt, inputs))
+            except SimulationError as exc:
+                b = self._failed_member(exc, inputs)
+                if b is None:
+                    last = self.first + self.size - 1
+                    who = f"ensemble members {self.first}..{last}"
+                else:
+                    who = f"ensemble member {self.first + b}"
+                _name_member(exc, who)
+                raise
         outs = []
         for b, m in enumerate(self.members):
             try:
                 outs.append(m.step(t, dt, {k: v[b] for k, v in inputs.items()}))
             except SimulationError as exc:
-                exc.args = (f"ensemble member {self.first + b}: {exc}",)
+                _name_member(exc, f"ensemble member {self.first + b}")
                 raise
         return _stack(outs)
+
+    def _failed_member(self, exc: SimulationError, inputs: Mapping[str, np.ndarray]) -> int | None:
+        """Index within this group of the member a batched step's error is
+        about, or None when it cannot be told.
+
+        Tried in order: a ``point`` attribute of the error, the kernel's
+        ``"point N"`` text (N counts from 0 within the batch), a component
+        name that only one member has, and, for a non-finite error, the first
+        member whose inputs hold NaN or infinite values.
+        """
+        point = getattr(exc, "point", None)
+        if isinstance(point, int) and 0 <= point < self.size:
+            return point
+        found = _POINT.search(exc.message)
+        if found is not None and int(found.group(1)) < self.size:
+            return int(found.group(1))
+        names = [getattr(m, "name", None) for m in self.members]
+        if exc.component is not None and names.count(exc.component) == 1:
+            return names.index(exc.component)
+        if isinstance(exc, NonFiniteError):
+            for b in range(self.size):
+                if not all(np.all(np.isfinite(v[b])) for v in inputs.values()):
+                    return b
+        return None
 
     def get_state(self) -> State:
         return {"members": [m.get_state() for m in self.members]}
@@ -110,6 +145,18 @@ class Ensemble:
     def terminate(self) -> None:
         for m in self.members:
             m.terminate()
+
+
+def _name_member(exc: SimulationError, who: str) -> None:
+    """Prefix the error's message with ``who`` (the ensemble-wide member), in
+    place of the kernel's batch-local ``"point N: "``; the message stays so if
+    the error is later located (:meth:`SimulationError.locate`)."""
+    exc.message = f"{who}: {_POINT.sub('', exc.message, count=1)}"
+    exc.args = (f"{who}: {_POINT.sub('', str(exc), count=1)}",)
+
+
+_POINT = re.compile(r"\bpoint (\d+): ")
+"""The kernel's name of a failed point: its index within the batch."""
 
 
 def _stack(outs: Sequence[Mapping[str, np.ndarray]]) -> Fields:
