@@ -96,11 +96,14 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def write_run_inputs(case: Case, rom: Any, rundir: Path) -> None:
-    """Write what a run directory holds besides its results, each file atomically:
-    ``case.toml`` (as given), ``case.json`` (as run: overrides applied, paths
-    resolved) and ``rom.h5`` (the ROM the run used)."""
+    """Write what a new run's directory holds besides its results, each file
+    atomically: ``case.toml`` (as given), ``case.json`` (as run: overrides
+    applied, paths resolved) and ``rom.h5`` (the ROM the run used). A checkpoint
+    left by an earlier run in the directory is removed: it belongs to results
+    that the new record replaces."""
     from components.structure.romfile import save_rom
 
+    (rundir / CHECKPOINT_FILE).unlink(missing_ok=True)
     _write_atomic(rundir / "case.toml", case.source_text)
     _write_atomic(rundir / "case.json", case.model_dump_json(indent=1))
     tmp_rom = rundir / "rom.tmp.h5"
@@ -291,7 +294,6 @@ def start_run(case: Case, asm: Assembly, rundir: str | Path | None, setup_starte
         raise SetupError("output.directory", f"cannot create {str(rundir)!r}: {exc}") from None
     with lock_run_directory(rundir):  # first, so a directory in use is refused untouched
         rec = Recorder.create(rundir / RESULTS_FILE, **recorder_options(case, asm))
-        (rundir / CHECKPOINT_FILE).unlink(missing_ok=True)
         write_run_inputs(case, asm.rom, rundir)
         k0 = asm.kinematics0
         rec.append(0.0, k0["q"], k0["qdot"])
