@@ -457,3 +457,79 @@ def test_coupled_run_with_the_energy_integrator(tmp_path, rc19_rom_calibrated, k
         runs[integrator] = np.array(q)
     diff = np.abs(runs["energy"] - runs["newmark"]).max()
     assert 0 < diff < 1e-4 * np.abs(runs["newmark"]).max()  # measured 2e-6
+
+
+def _tau_change_defect(cls, rom, q0, v0, steps, every=20, ramp=0.5):
+    """Worst per-step |E1 - E0 - W| / max(|E0|, |E1|, |W|) (as
+    :func:`_balance_defect`, G = 0) while ``set_tau`` raises delta_T by
+    ``ramp`` K every ``every`` steps; E0 and E1 both use the tau in force
+    over the step (the thermal load steps at t0, the external load does not)."""
+    D = rom.damping()
+    dT = DELTA_T
+    F0 = _wave_load(rom, 0)
+    integ = cls(rom, rom.tau(dT), q0=q0, v0=v0, F0=F0, tol=TOL)
+    dt = integ.dt
+    q, v, P = q0.copy(), v0.copy(), F0
+    worst = 0.0
+    for k in range(1, steps + 1):
+        if k % every == 0:
+            dT += ramp
+            integ.set_tau(rom.tau(dT))
+        tau = rom.tau(dT)
+        F = _wave_load(rom, k)
+        integ.step(F)
+        q1, v1 = integ.q.copy(), integ.v.copy()
+        vbar = 0.5 * (v + v1)
+        work = -dt * vbar @ D @ vbar + (q1 - q) @ (0.5 * (P + F))
+        E, E1 = energy(rom, tau, np.array([q, q1]), np.array([v, v1]))
+        worst = max(worst, abs(E1 - E - work) / max(abs(E), abs(E1), abs(work)))
+        q, v, P = q1, v1, F
+    return worst, integ
+
+
+@pytest.mark.parametrize("cls", ENERGY, ids=IDS)
+def test_energy_balance_across_tau_changes(cls, rc19_rom_calibrated, buckled):
+    """``set_tau`` between steps: the thermal load steps, the external load
+    ``P0`` the energy scheme recovers from ``a`` does not, so every step keeps
+    the identity E1 - E0 = -dt vbar.D.vbar + (q1 - q0).(P0 + P1)/2 with E at
+    the new tau. (Recovering P0 from an ``a`` left at the old tau adds the
+    spurious work (q1 - q0).(f(q0; tau) - f(q0; tau_old))/2.) The fast kernel
+    follows the reference."""
+    rom = rc19_rom_calibrated
+    q0, v0 = _cross_well_start(rom, buckled)
+    worst, integ = _tau_change_defect(cls, rom, q0, v0, 100)
+    assert worst < 1e-11, worst
+    if cls is FastEnergyNewmark:
+        _, ref = _tau_change_defect(EnergyNewmark, rom, q0, v0, 100)
+        for name in ("q", "v", "a"):
+            x, y = getattr(integ, name), getattr(ref, name)
+            assert np.abs(x - y).max() <= 1e-9 * np.abs(y).max(), name
+
+
+def test_set_tau_keeps_the_external_load_and_newmark_agrees():
+    """After ``set_tau`` the state carries the same external load
+    M a + D v + f(q; tau) as before; for a linear force the energy scheme is
+    then still average-acceleration Newmark to round-off (reference and fast)."""
+    rom = synthetic_rom(15, cubic=0.0, quadratic=0.0, seed=1)
+    rng = np.random.default_rng(0)
+    q0 = rng.standard_normal(15) * 1e-4
+    v0 = rng.standard_normal(15) * 0.3
+    D = rom.damping()
+    for ec, nm in ((EnergyNewmark, NewmarkNewton), (FastEnergyNewmark, FastNewmark)):
+        a, b = ec(rom, rom.tau(4.0), q0=q0, v0=v0), nm(rom, rom.tau(4.0), q0=q0, v0=v0)
+        for k in range(300):
+            if k % 50 == 25:
+                tau = rom.tau(4.0 + 0.1 * k)
+                f_old = ModalForce(rom, a.tau).force(a.q)
+                P = rom.M @ a.a + D @ a.v + f_old
+                a.set_tau(tau)
+                b.set_tau(tau)
+                P_new = rom.M @ a.a + D @ a.v + ModalForce(rom, tau).force(a.q)
+                scale = np.abs(rom.M @ a.a).max() + np.abs(f_old).max()  # cancellation
+                assert np.abs(P_new - P).max() <= 1e-13 * scale
+            F = _wave_load(rom, k, amplitude=300.0)
+            a.step(F)
+            b.step(F)
+        for name in ("q", "v", "a"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert np.abs(x - y).max() <= 1e-11 * np.abs(y).max(), (ec.__name__, name)

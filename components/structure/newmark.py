@@ -236,8 +236,28 @@ class NewmarkBase:
         """Hook for subclasses that cache dt."""
 
     def set_tau(self, tau: np.ndarray) -> None:
-        """Change the thermal coordinates (the acceleration is left as is)."""
-        self.tau = self._vector("tau", tau, self.rom.n_thermal)
+        """Change the thermal coordinates at the current time ``t``.
+
+        The thermal load steps at ``t``; the external load that the state
+        carries, ``F + G = M a + D v + f(q; tau)``, does not. So ``a`` is made
+        consistent with the new ``tau``: ``a += M^-1 (f(q; tau_old) - f(q;
+        tau))`` (1/s^2). Without it the energy scheme, which recovers the
+        start-of-step load from ``a``, would see a spurious load
+        ``f(q; tau) - f(q; tau_old)``.
+
+        Parameters
+        ----------
+        tau : array_like, shape (nT,)
+            New thermal coordinates (see :meth:`Rom.tau`).
+        """
+        new = self._vector("tau", tau, self.rom.n_thermal)
+        rom, old = self.rom, self.tau
+        # f is affine in tau: f(q; new) - f(q; old) needs only Kth and Fth
+        df = (rom.linear_stiffness(new) - rom.linear_stiffness(old)) @ self.q - (
+            rom.thermal_force(new) - rom.thermal_force(old)
+        )
+        self.a = self.a - np.linalg.solve(rom.M, df)
+        self.tau = new
         self._set_tau(self.tau)
 
     def get_state(self) -> dict[str, Any]:
@@ -256,7 +276,9 @@ class NewmarkBase:
         q = self._vector("state.q", state["q"], self.n)
         v = self._vector("state.v", state["v"], self.n)
         a = self._vector("state.a", state["a"], self.n)
-        self.set_tau(state["tau"])
+        # the snapshot's a is consistent with its tau: no adjustment
+        self.tau = self._vector("state.tau", state["tau"], self.rom.n_thermal)
+        self._set_tau(self.tau)
         np.copyto(self.q, q)
         np.copyto(self.v, v)
         np.copyto(self.a, a)
