@@ -10,7 +10,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from components.errors import ProtocolError
+from components.errors import ProtocolError, SimulationError
 from orchestrator.assembly import make_component, make_panel
 from orchestrator.case import load_case
 from orchestrator.transport import keys, wire
@@ -91,3 +91,49 @@ def test_fluid_process_rejects_malformed_messages_and_keeps_serving(tmp_path) ->
         stop(proc)
         session.close()
         time.sleep(0)
+
+
+class _Doubler:
+    """A component whose output ``y`` is twice its input ``x``; a NaN input fails."""
+
+    def step(self, t, dt, inputs):
+        if not np.all(np.isfinite(inputs["x"])):
+            raise SimulationError("input 'x' is NaN", component="doubler")
+        return {"y": 2.0 * inputs["x"]}
+
+
+def test_a_failed_grouped_schedule_keeps_the_last_outputs_and_publishes_nothing() -> None:
+    """Group 1 of 2 fails at the first step: ``outputs`` still answers the
+    ensemble's outputs at k0 (not None, which reads as 'run before
+    initialize'), the error names the ensemble member, and nothing counts as
+    published so the next schedule publishes again."""
+    from types import SimpleNamespace
+
+    from orchestrator.transport.ensemble import Ensemble
+    from orchestrator.transport.host import LEADER, ComponentHost
+
+    groups = (2, 2)
+    x = np.ones((4, 1))
+    x[3] = np.nan
+    messages = []
+    for g, (a, b) in enumerate(((0, 2), (2, 4))):
+        writer = wire.StepWriter(RUN, "fluid", {"x": (2, 1)}, g)
+        messages.append(bytes(writer.write(0, 0.0, {"x": x[a:b]})))
+    feed = iter(messages)
+    outputs = {"y": np.zeros((4, 1))}
+    host = SimpleNamespace(
+        component=Ensemble([_Doubler() for _ in range(4)]),
+        run_id=RUN,
+        upstream="fluid",
+        _data=SimpleNamespace(
+            recv=lambda: SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: next(feed)))
+        ),
+        _publish=lambda *args, **kwargs: None,
+        _published=(0, groups),
+        _last_outputs=outputs,
+        _step_now=0,
+    )
+    s = Schedule(k0=0, n_steps=3, dt=DT, role=LEADER, reads={"x": (4, 1)}, groups=groups)
+    with pytest.raises(SimulationError, match="ensemble member 3: "):
+        ComponentHost._steps_grouped(host, s, None)
+    assert host._last_outputs is outputs and host._published is None

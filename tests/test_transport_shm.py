@@ -71,3 +71,57 @@ def _next(sub, timeout: float):
             return s
         time.sleep(0.005)
     return None
+
+
+class _Publisher:
+    """A zenoh publisher that keeps what it is given."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def put(self, msg) -> None:
+        self.sent.append(msg)
+
+
+class _Session:
+    def __init__(self) -> None:
+        self.publisher = _Publisher()
+
+    def declare_publisher(self, key, **kwargs):
+        return self.publisher
+
+
+def test_a_pool_that_cannot_grow_puts_bytes_from_then_on_and_says_so(monkeypatch, caplog):
+    """The first pool serves a message; growing it for a larger one fails: that
+    message and later ones go out as bytes, with one warning, no retries and the
+    old pool's size kept."""
+    from zenoh import shm
+
+    made: list[int] = []
+
+    class Provider:
+        @staticmethod
+        def default_backend(size):
+            made.append(size)
+            if len(made) > 1:
+                raise RuntimeError("no room")
+            return Provider()
+
+        def alloc(self, n, policy=None):
+            return bytearray(n)
+
+    monkeypatch.setattr(shm, "ShmProvider", Provider)
+    session = _Session()
+    pub = host.StepPublisher(session, "panelcosim/shmtest/fields/structure")
+    small, large = b"s" * host.SHM_MIN_BYTES, b"L" * (5 << 20)
+    with caplog.at_level("WARNING", logger=host.__name__):
+        pub.put(small)
+        pub.put(large)
+        pub.put(large)
+        pub.put(small)
+    sent = session.publisher.sent
+    assert [type(m) for m in sent] == [bytearray, bytes, bytes, bytes]
+    assert [bytes(m) for m in sent] == [small, large, large, small]
+    assert made == [16 << 20, 8 * len(large)] and pub._pool == 16 << 20
+    warnings = [r for r in caplog.records if "shared memory" in r.getMessage()]
+    assert len(warnings) == 1 and "no room" in warnings[0].getMessage()

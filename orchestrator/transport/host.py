@@ -171,6 +171,7 @@ class StepPublisher:
         self._provider: Any = None
         self._pool = 0
         self._policy: Any = None
+        self._alloc_failed = False
 
     def put(self, msg: bytes | bytearray) -> None:
         """Publish ``msg`` (copied before this returns: the caller may reuse it)."""
@@ -184,19 +185,42 @@ class StepPublisher:
         self.publisher.put(msg)
 
     def _alloc(self, n: int) -> Any:
+        """A shared-memory buffer of ``n`` bytes, or None to put ``n`` bytes as is.
+
+        The pool grows (a new provider) for a message over a quarter of it; if
+        no provider can be made, shared memory is given up for good (logged
+        once); a full pool puts that message as bytes (logged once).
+        """
         try:
             if self._provider is None or 4 * n > self._pool:
                 from zenoh import shm
 
                 # a few messages in flight: the receivers drop theirs at once
-                self._pool = max(16 << 20, 8 * n)
-                self._provider = shm.ShmProvider.default_backend(self._pool)
+                pool = max(16 << 20, 8 * n)
+                try:
+                    provider = shm.ShmProvider.default_backend(pool)
+                except Exception as exc:  # none here (info) or none that large (warning)
+                    self._shm = False
+                    log.log(
+                        logging.INFO if self._provider is None else logging.WARNING,
+                        "no zenoh shared memory pool of %d bytes (%s); step messages "
+                        "are put as bytes from now on",
+                        pool,
+                        exc,
+                    )
+                    return None
+                self._provider, self._pool = provider, pool
                 self._policy = shm.GarbageCollect()
             return self._provider.alloc(n, policy=self._policy)
-        except Exception as exc:  # no shared memory here (or the pool is full): plain put
-            if self._provider is None:
-                log.info("no zenoh shared memory (%s); step messages are put as bytes", exc)
-                self._shm = False
+        except Exception as exc:  # the pool is full: this message as bytes
+            if not self._alloc_failed:
+                self._alloc_failed = True
+                log.warning(
+                    "zenoh shared memory allocation of %d bytes failed (%s); such "
+                    "messages are put as bytes (logged once)",
+                    n,
+                    exc,
+                )
             return None
 
     def undeclare(self) -> None:
@@ -579,6 +603,13 @@ class ComponentHost:
         groups round-robin, so while one side steps group g the other works on
         group g - 1. Each member's arithmetic is that of the whole ensemble.
         A step is recorded (and counts as published) once its last group is done.
+
+        The outputs of the ensemble (``outputs``) stay those of ``k0`` until
+        the schedule has completed. If it fails or is aborted part-way, the
+        members' states are mixed (the groups before the failing one have
+        advanced a step more than the others) and nothing counts as
+        published: another schedule needs a consistent state from
+        ``set_state`` first.
         """
         from orchestrator.transport.ensemble import Ensemble
 
@@ -608,24 +639,26 @@ class ComponentHost:
                     s.k0, s.dt, {n: v[a:b] for n, v in self._last_outputs.items()}, s.send, g
                 )
             self._published = (s.k0, s.groups)
-        if s.n_steps:  # the groups are at different steps until the end
-            self._published = None
-            self._last_outputs = None
         last: list[Fields] = [{} for _ in spans]
         recv = self._data.recv
-        for k in range(s.k0, s.k0 + s.n_steps):
-            self._step_now = k
-            out_k = k + 1 if leader else k
-            for g, part in enumerate(parts):
-                payload = recv().payload.to_bytes()
-                inputs = readers[g].read(payload, k)
-                if inputs is None:
-                    inputs = self._recv(k, reads[g], readers[g], payload, group=g)
-                out = part.step(k * s.dt, s.dt, inputs)
-                self._publish(out_k, s.dt, out, s.send, g)
-                last[g] = out
-            if batch is not None:
-                batch.add_groups(k + 1, last, spans)
+        try:
+            for k in range(s.k0, s.k0 + s.n_steps):
+                self._step_now = k
+                out_k = k + 1 if leader else k
+                for g, part in enumerate(parts):
+                    payload = recv().payload.to_bytes()
+                    inputs = readers[g].read(payload, k)
+                    if inputs is None:
+                        inputs = self._recv(k, reads[g], readers[g], payload, group=g)
+                    out = part.step(k * s.dt, s.dt, inputs)
+                    self._publish(out_k, s.dt, out, s.send, g)
+                    last[g] = out
+                if batch is not None:
+                    batch.add_groups(k + 1, last, spans)
+        except BaseException:
+            # the groups stopped at different steps: no step is wholly published
+            self._published = None
+            raise
         if s.n_steps:
             self._last_outputs = {n: np.concatenate([o[n] for o in last]) for n in last[0]}
             if leader:
