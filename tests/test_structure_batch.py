@@ -60,7 +60,7 @@ def test_batch_is_bitwise_each_members_step(rom, integrator, B):
             o = c.step(k * DT, dt, {name: v[b] for name, v in inputs.items()})
             for name in o:
                 assert np.array_equal(out[name][b], o[name]), (k, b, name)
-        del out  # nobody holds the outputs: the next step refills the same array
+        del out
     for a, b in zip(batch, alone, strict=True):
         sa, sb = a.get_state(), b.get_state()
         assert sa["n_steps"] == sb["n_steps"] == n_steps and sa["t"] == sb["t"]
@@ -71,8 +71,8 @@ def test_batch_is_bitwise_each_members_step(rom, integrator, B):
 
 
 def test_outputs_held_by_the_caller_stay_as_they_were(rom):
-    """The outputs array is refilled only once nobody holds the last one: a
-    kept result, or a single kept field, is never overwritten."""
+    """Every step returns a fresh outputs array: a kept result, or a single
+    kept field, is never overwritten."""
     B = 9
     batch = _members(rom, B)
     first = StructureComponent.step_batch(batch, 0.0, DT, {"p": _pressures(rom, B, 0)})
@@ -87,6 +87,24 @@ def test_outputs_held_by_the_caller_stay_as_they_were(rom):
     assert np.array_equal(w2, w2_kept) and not np.array_equal(third["w"], w2)
     for k, v in first.items():
         assert np.array_equal(v, kept[k]), k
+
+
+def test_unaligned_pressure_from_the_wire(rom):
+    """A (B, N) pressure read with np.frombuffer at an odd byte offset (as a
+    msgpack payload may give it) is not aligned: it is copied before the C
+    call, and the step is bit for bit that of the aligned array."""
+    B = 6
+    batch, ref = _members(rom, B), _members(rom, B)
+    for k in range(3):
+        P = _pressures(rom, B, k)
+        raw = bytearray(1 + P.nbytes)
+        raw[1:] = P.tobytes()
+        wire = np.frombuffer(raw, dtype=np.float64, offset=1).reshape(B, rom.n_nodes)
+        assert not wire.flags.aligned and np.array_equal(wire, P)
+        out = StructureComponent.step_batch(batch, k * DT, DT, {"p": wire})
+        expected = StructureComponent.step_batch(ref, k * DT, DT, {"p": P})
+        for name in expected:
+            assert np.array_equal(out[name], expected[name]), (k, name)
 
 
 def _snapshot(members):

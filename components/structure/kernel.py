@@ -752,8 +752,6 @@ class BatchNewmark:
 
 
 _INTEG = operator.attrgetter("_integ")
-# CPython's reference count; elsewhere every step gets a new outputs array
-_refcount = getattr(sys, "getrefcount", lambda obj: 4)
 
 
 class BatchStep:
@@ -798,10 +796,6 @@ class BatchStep:
         surface = members[0]._surface
         negT, _, phi, phix = surface._keep
         self._out_size = surface.out.size
-        # the outputs array of the last step, refilled when nobody holds it any
-        # more (a fresh 1.3 MB array per step at B = 64 costs about 1 us per
-        # member in page faults)
-        self._out: np.ndarray | None = None
         lib = k.lib
         self._call = lib.rs_step_ec_batch if integs[0].scheme == "energy" else lib.rs_step_batch
         self._head = (
@@ -856,12 +850,17 @@ class BatchStep:
         members, integs = self.members, self.integs
         B, N = self.B, self.N
         p = inputs["p"]
-        if type(p) is not np.ndarray or p.dtype != np.float64 or not p.flags.c_contiguous:
+        if (
+            type(p) is not np.ndarray
+            or p.dtype != np.float64
+            or not p.flags.c_contiguous
+            or not p.flags.aligned  # np.frombuffer at a wire offset may be unaligned
+        ):
             p = np.asarray(p)
             if p.shape == (B, N) and (
                 np.issubdtype(p.dtype, np.floating) or np.issubdtype(p.dtype, np.integer)
             ):
-                p = np.ascontiguousarray(p, dtype=np.float64)
+                p = np.require(p, np.float64, ("C", "A"))  # copies unless so already
         if p.shape != (B, N) or p.dtype != np.float64:
             if p.shape != (B, N):
                 text = f"input 'p' must have shape ({B}, {N}), got {p.shape}"
@@ -885,10 +884,9 @@ class BatchStep:
             if integ.dt != dt:
                 integ.set_dt(dt)
         self.opts.dt = integs[0]._opts.dt
-        out = self._out
-        if out is None or _refcount(out) > 3:  # 3: self._out, out and the argument
-            # the last outputs are still held by someone: they stay as they are
-            out = self._out = np.empty((B, self._out_size))
+        # a fresh outputs array per step: results a caller keeps are never
+        # overwritten (reusing one by reference count gained no measurable time)
+        out = np.empty((B, self._out_size))
         st = self._call(*self._head, p.ctypes.data, *self._tail, out.ctypes.data)
         if st:
             b = self.failed.value
