@@ -318,3 +318,22 @@ def test_convergence_failure_names_step_and_load(capsys):
     with pytest.raises(ConvergenceError, match=r"step \d+ from lam = .* halvings") as err:
         follow_path(broken, np.zeros(1), 0.0, lam_scale=1.0, settings=ArcLength(max_halvings=4))
     assert err.value.step > 1
+
+
+def test_path_stability_is_judged_per_point():
+    """A hardening spring r = q + a q^3 - lam (a = 1e12) has the tangent
+    1 + 3 a q^2 > 0 everywhere: every equilibrium is a strict minimum of the
+    potential, so every path point is stable, although the tangent at q = 0
+    is 3e12 times smaller than at the end of the path (a path-wide scale
+    would call the start unstable)."""
+    a = 1e12
+
+    def spring(q, lam):
+        x = q[0]
+        return np.array([x + a * x**3 - lam]), np.array([[1 + 3 * a * x * x]]), np.array([-1.0])
+
+    path = follow_path(spring, np.zeros(1), 0.0, lam_min=-1.0, lam_max=a, lam_scale=a, q_scale=1.0)
+    assert path.stop_reason == "lam_max"
+    k = 1 + 3 * a * path.q[:, 0] ** 2
+    assert k.max() / k.min() > 1e12 and path.eigenvalues[0, 0] == pytest.approx(1.0)
+    assert path.stable.all()

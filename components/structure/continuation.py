@@ -159,7 +159,8 @@ class SpecialPoint:
     s : float
         Path length at the point (scaled).
     lam : float
-        Load parameter (Pa for the ROM's pressure path, K for its delta_T path).
+        Load parameter: Pa for ``parameter="pressure"``, K for
+        ``parameter="delta_T"`` (ROM front end).
     q : ndarray, shape (n,)
         State (modal coordinates for the ROM).
     eigenvalues : ndarray, shape (k,)
@@ -194,7 +195,8 @@ class EquilibriumPath:
     Attributes
     ----------
     lam : ndarray, shape (m,)
-        Load parameter at the points.
+        Load parameter at the points: Pa for ``parameter="pressure"``, K for
+        ``parameter="delta_T"`` (ROM front end; the unit is in ``info``).
     q : ndarray, shape (m, n)
         States at the points.
     s : ndarray, shape (m,)
@@ -202,7 +204,8 @@ class EquilibriumPath:
     eigenvalues : ndarray, shape (m, k)
         Lowest ``k`` eigenvalues of the symmetric tangent, ascending.
     stable : ndarray of bool, shape (m,)
-        All eigenvalues positive (beyond 1e-9 of the largest magnitude on the path).
+        All eigenvalues positive beyond round-off (``> 1e-9`` of the largest
+        magnitude at that point, as :attr:`SpecialPoint.stable`).
     special : tuple of SpecialPoint
         Limit, bifurcation and load points, in path order.
     stop_reason : str
@@ -542,7 +545,7 @@ def follow_path(
         q=np.array(qs_list),
         s=np.array(ss),
         eigenvalues=eig_arr[:, :k_eig].copy(),
-        stable=eig_arr[:, 0] > 1e-9 * np.abs(eig_arr).max(),
+        stable=_stable(eig_arr),  # per point, as SpecialPoint.stable
         special=tuple(special),
         stop_reason=stop,
         info={"q_scale": qs.copy(), "lam_scale": ls, "constraint": cfg.constraint},
