@@ -133,9 +133,11 @@ int rk_step_batch(const rk_model *model, const rk_options *opt, int B, const dou
                   char *msg, size_t msg_len);
 
 /*
- * Energy-conserving step (added within API version 1; rk_step, rk_step_batch,
- * rk_options and rk_work_size are unchanged, so existing callers such as the
- * FMU keep the Newmark step).  Average-acceleration kinematics with a
+ * Energy-conserving step (added within API version 1; rk_step, rk_step_batch
+ * and rk_options are unchanged, and so is the signature of rk_work_size, which
+ * now returns room for three more vectors of the packed size, used by this
+ * step; existing callers such as the FMU, which size work with rk_work_size,
+ * keep the Newmark step).  Average-acceleration kinematics with a
  * discrete-gradient (Gonzalez) internal force:
  *
  *   q1 = q0 + dt (v0 + v1) / 2
@@ -147,7 +149,9 @@ int rk_step_batch(const rk_model *model, const rk_options *opt, int B, const dou
  * the loads and of the damping per step.  P0 = F0 + G0, the load at t, is
  * recovered from the consistent acceleration the state carries:
  * P0 = M a0 + D v0 + f(q0); on success a holds a1 = M^-1 (F + G - D v1 -
- * f(q1)), consistent again.  Same arguments, state layout, Newton criterion,
+ * f(q1)), consistent again.  a0 must be consistent with this tau: a caller
+ * that changes tau between steps makes a consistent first (the Python
+ * integrators' set_tau does).  Same arguments, state layout, Newton criterion,
  * tangent policy (exact Jacobian c0 M + c1 D + (Kt(q1) + 2 Kt(mid)) / 3 - dG/dq
  * - c1 dG/dv, c0 = 4/dt^2, c1 = 2/dt) and errors as rk_step / rk_step_batch;
  * opt->beta must be 0.25 and opt->gamma 0.5 (else RK_ERR_ARG).  About 2.5 times
