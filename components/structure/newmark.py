@@ -114,7 +114,11 @@ class NewmarkBase:
     max_iter : int
         Maximum Newton increments per step.
     load : callable, optional
-        State-dependent extra load ``load(q, v) -> (G, dG/dq, dG/dv)``.
+        State-dependent extra load ``load(q, v) -> (G, dG/dq, dG/dv)``
+        (shapes (n,), (n, n), (n, n); 1/s^2, 1/s^2, 1/s). Called at each
+        Newton iterate; the energy scheme calls it once more at the converged
+        ``(q1, v1)`` for the consistent end-of-step acceleration, so it must
+        be a pure function of ``(q, v)`` (no per-call side effects).
     component : str
         Name used in error messages.
     """
