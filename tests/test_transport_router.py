@@ -222,3 +222,39 @@ def test_router_command_errors(tmp_path) -> None:
             assert "Traceback" not in out.stderr
     with pytest.raises(SetupError, match="at least one endpoint"):
         router_settings(())
+
+
+def test_router_of_a_case_refuses_two_access_control_files_and_names_its_certificate() -> None:
+    """The router enforces one ACL: components naming different files are a
+    setup error naming the field; the same file (or one of them alone) is the
+    router's. Its certificate is that of the first component with a tls table."""
+    from types import SimpleNamespace
+
+    from orchestrator.transport.router import router_tls_component
+
+    def placement(acl=None, tls=None):
+        return SimpleNamespace(
+            router="tls/127.0.0.1:7447", tls=tls, access_control=acl, lease_s=1.0
+        )
+
+    def case(structure, fluid):
+        return SimpleNamespace(components=SimpleNamespace(structure=structure, fluid=fluid))
+
+    with pytest.raises(SetupError, match=r"components\.fluid\.access_control: '/b\.json' differs"):
+        router_settings_of_case(case(placement("/a.json"), placement("/b.json")))
+    same = router_settings_of_case(case(placement("/a.json"), placement("/a.json")))
+    assert same.access_control == "/a.json"
+    assert router_settings_of_case(case(placement(), placement("/b.json"))).access_control == (
+        "/b.json"
+    )
+    tls = SimpleNamespace(
+        root_ca="/ca.pem",
+        certificate="/fluid.pem",
+        private_key="/fluid.key",
+        mutual=True,
+        verify_name_on_connect=True,
+    )
+    both = case(placement(), placement(tls=tls))
+    assert router_tls_component(both) == "fluid"
+    assert router_settings_of_case(both).tls.certificate == "/fluid.pem"
+    assert router_tls_component(case(placement(), placement())) is None

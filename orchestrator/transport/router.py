@@ -10,8 +10,9 @@ run, until Ctrl-C or SIGTERM::
     panel-cosim router --case case.toml      # the router, TLS and ACL of the case
 
 With ``--case``, the router listens on the ``router`` endpoint(s) named in
-the case's ``[components.*]`` tables and takes their ``tls`` and
-``access_control`` settings (``--certificate`` / ``--private-key`` give the
+the case's ``[components.*]`` tables and takes their ``tls`` (that of the
+structure, else the fluid) and ``access_control`` settings (one file: the
+components must not name different ones; ``--certificate`` / ``--private-key`` give the
 router a certificate of its own, signed by the case's ``root_ca``). A
 component with a router and no ``endpoints`` of its own is a zenoh client of
 the router: it is reachable only through it.
@@ -43,7 +44,13 @@ log = logging.getLogger(__name__)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens when neither ``--listen`` nor ``--case`` says."""
 
-__all__ = ["DEFAULT_ENDPOINT", "open_router", "router_settings", "router_settings_of_case"]
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "open_router",
+    "router_settings",
+    "router_settings_of_case",
+    "router_tls_component",
+]
 
 
 def router_settings(
@@ -83,19 +90,28 @@ def router_settings_of_case(case: Any) -> SessionSettings:
     """The router a case names: its ``router`` endpoints, with the TLS and
     access-control settings (and the shortest lease) of the components that use it.
 
+    The router presents the certificate of the first of them (structure,
+    then fluid) with a ``tls`` table (:func:`router_tls_component`).
+
     Raises
     ------
     SetupError
-        No component of the case names a router.
+        No component of the case names a router, or the ones that do name
+        different ``access_control`` files (the router enforces one).
     """
-    placements = [
-        getattr(case.components, n)
-        for n in ("structure", "fluid")
-        if getattr(case.components, n).router
-    ]
+    named = _router_placements(case)
+    placements = [p for _, p in named]
     if not placements:
         raise SetupError(
             "components.structure.router", "the case names no router (nor does the fluid's table)"
+        )
+    acls = [(n, p.access_control) for n, p in named if p.access_control]
+    if len({acl for _, acl in acls}) > 1:
+        (first, a), (second, b) = acls  # structure, fluid
+        raise SetupError(
+            f"components.{second}.access_control",
+            f"{b!r} differs from components.{first}.access_control {a!r}; the router "
+            "enforces one access-control file: give both components the same one",
         )
     tls = next((p.tls for p in placements if p.tls is not None), None)
     return router_settings(
@@ -114,6 +130,22 @@ def router_settings_of_case(case: Any) -> SessionSettings:
     )
 
 
+def router_tls_component(case: Any) -> str | None:
+    """The component (``"structure"`` or ``"fluid"``) whose TLS certificate
+    the router of ``case`` presents unless given one of its own, or None
+    when the router does not use TLS."""
+    return next((n for n, p in _router_placements(case) if p.tls is not None), None)
+
+
+def _router_placements(case: Any) -> list[tuple[str, Any]]:
+    """(name, placement) of the case's components that name a router, structure first."""
+    return [
+        (n, getattr(case.components, n))
+        for n in ("structure", "fluid")
+        if getattr(case.components, n).router
+    ]
+
+
 def open_router(settings: SessionSettings) -> zenoh.Session:
     """Open a router session (``settings.mode`` must be ``"router"``); close it to stop."""
     if settings.mode != "router":
@@ -127,9 +159,25 @@ def _serve(args: argparse.Namespace) -> int:
     if args.case is not None:
         from orchestrator.case import load_case
 
-        settings = router_settings_of_case(load_case(args.case))
+        case = load_case(args.case)
+        settings = router_settings_of_case(case)
         if args.listen:
             settings = replace(settings, listen=tuple(args.listen))
+        source = router_tls_component(case)
+        if source is not None and args.certificate is None:
+            cert = settings.tls.certificate
+            if cert is None:
+                text = (
+                    f"the {source} component's tls table has no certificate to present: "
+                    "give the router one with --certificate / --private-key"
+                )
+            else:
+                text = (
+                    f"presenting the {source} component's TLS certificate {cert} "
+                    "(give the router its own with --certificate / --private-key)"
+                )
+            log.info("router: %s", text)
+            print(f"panel-cosim router: {text}", flush=True)
     else:
         settings = router_settings(tuple(args.listen or (DEFAULT_ENDPOINT,)))
     if (args.certificate is None) != (args.private_key is None):
@@ -186,7 +234,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--certificate",
         metavar="PEM",
-        help="the router's own TLS certificate (default: the case's structure certificate)",
+        help="the router's own TLS certificate (default: the structure's, else the fluid's)",
     )
     p.add_argument("--private-key", metavar="PEM", help="its key (with --certificate)")
     p.add_argument("--lease", type=float, help=f"transport lease, s (default {DEFAULT_LEASE_S:g})")
