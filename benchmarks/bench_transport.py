@@ -63,7 +63,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.transport import wire  # noqa: E402
-from orchestrator.transport.host import StepPublisher  # noqa: E402
+from orchestrator.transport.host import POLL_S, StepPublisher, StepSubscriber  # noqa: E402
 from orchestrator.transport.session import (  # noqa: E402
     SessionSettings,
     free_tcp_port,
@@ -114,20 +114,25 @@ def _factory() -> str | None:
 # -- the floor: bare ping-pong ------------------------------------------------------
 
 
-def _settings(listen: list[str], connect: list[str], zenoh_shm: bool) -> SessionSettings:
+def _settings(
+    listen: list[str], connect: list[str], zenoh_shm: bool, low_latency: bool = False
+) -> SessionSettings:
     """The transport's loopback peer settings; ``zenoh_shm=False`` turns zenoh's
-    shared memory off (``transport/shared_memory/enabled``)."""
-    s = peer_settings(listen, connect)
+    shared memory off (``transport/shared_memory/enabled``), ``low_latency``
+    turns zenoh's low-latency transport on (``[transport] low_latency``)."""
+    s = replace(peer_settings(listen, connect), low_latency=low_latency)
     if zenoh_shm:
         return s
     return replace(s, extra={"transport/shared_memory/enabled": False})
 
 
-def _echo(listen: str, connect: str, reply_size: int, zenoh_shm: bool) -> None:
+def _echo(
+    listen: str, connect: str, reply_size: int, zenoh_shm: bool, poll_s: float, low_latency: bool
+) -> None:
     """Child side of the ping-pong: answer every message with ``reply_size`` bytes."""
-    s = open_session(_settings([listen], [connect], zenoh_shm))
+    s = open_session(_settings([listen], [connect], zenoh_shm, low_latency))
     pub = StepPublisher(s, "bench/pong")
-    sub = s.declare_subscriber("bench/ping")
+    sub = StepSubscriber(s, "bench/ping", poll_s=poll_s)
     reply = bytearray(reply_size)
     while True:
         b = sub.recv().payload.to_bytes()
@@ -141,15 +146,37 @@ class PingPong:
     """A bare ping-pong with another Python process: the transport's session
     settings and publisher (:class:`~orchestrator.transport.host.StepPublisher`:
     express, blocking, shared memory for large messages as the components use
-    it), ``recv()`` and ``to_bytes()`` of each message, no encoding, no physics."""
+    it), ``recv()`` and ``to_bytes()`` of each message, no encoding, no physics.
 
-    def __init__(self, out_size: int, back_size: int, *, zenoh_shm: bool = True) -> None:
+    ``poll_s`` = 0: a blocking ``recv()`` on both sides (a plain zenoh
+    subscriber); > 0: the components' :class:`~orchestrator.transport.host.StepSubscriber`
+    with that polling time. ``low_latency``: zenoh's low-latency transport."""
+
+    def __init__(
+        self,
+        out_size: int,
+        back_size: int,
+        *,
+        zenoh_shm: bool = True,
+        poll_s: float = 0.0,
+        low_latency: bool = False,
+    ) -> None:
         me, other = loopback_endpoint(free_tcp_port()), loopback_endpoint(free_tcp_port())
-        self.s = open_session(_settings([me], [], zenoh_shm))
+        self.s = open_session(_settings([me], [], zenoh_shm, low_latency))
         self.pub = StepPublisher(self.s, "bench/ping")
-        self.sub = self.s.declare_subscriber("bench/pong")
+        self.sub = StepSubscriber(self.s, "bench/pong", poll_s=poll_s)
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--echo", other, me, str(back_size), str(int(zenoh_shm))],
+            [
+                sys.executable,
+                __file__,
+                "--echo",
+                other,
+                me,
+                str(back_size),
+                str(int(zenoh_shm)),
+                repr(poll_s),
+                str(int(low_latency)),
+            ],
             cwd=ROOT,
         )
         self.payload = bytearray(out_size)
@@ -215,10 +242,16 @@ class Distributed:
         self, case, factory: str | None, ensemble: int = 0, segment: int = 0, groups: int = 1
     ) -> None:
         from orchestrator.assembly import fluid_setup, make_rom, structure_setup
-        from orchestrator.transport.distributed import Cluster, StreamingLooseScheme
+        from orchestrator.transport.distributed import (
+            Cluster,
+            StreamingLooseScheme,
+            low_latency_for,
+        )
         from orchestrator.transport.ensemble import group_sizes
 
-        self.cluster = Cluster(case, factory=factory).start()
+        # as run_distributed resolves it (an ensemble's messages are too large for it)
+        low_latency = False if ensemble else low_latency_for(case, N_NODES)
+        self.cluster = Cluster(case, factory=factory, low_latency=low_latency).start()
         s, f = self.cluster.handles["structure"], self.cluster.handles["fluid"]
         rom = make_rom(case)
         b = max(ensemble, 1)
@@ -367,10 +400,11 @@ def main() -> None:
     ap.add_argument(
         "--ensembles-only", action="store_true", help="only the ensemble lines (B = 1, 8, 64)"
     )
-    ap.add_argument("--echo", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--echo", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
-        _echo(args.echo[0], args.echo[1], int(args.echo[2]), args.echo[3] == "1")
+        e = args.echo
+        _echo(e[0], e[1], int(e[2]), e[3] == "1", float(e[4]), e[5] == "1")
         return
     import logging
 
@@ -385,61 +419,92 @@ def main() -> None:
     out_size, back_size = _message_sizes()
     print(f"payloads: structure -> fluid {out_size} B, fluid -> structure {back_size} B")
 
-    pp = PingPong(out_size, back_size)
+    # the default (low_latency = "auto", both components spawned: on), and
+    # without low latency, polling or blocking
+    modes = {  # name: (ping-pong floor kwargs, case of the distributed run)
+        "block": ({}, case.with_overrides(transport={"poll_us": 0.0, "low_latency": False})),
+        "poll": ({"poll_s": POLL_S}, case.with_overrides(transport={"low_latency": False})),
+        "low latency": ({"poll_s": POLL_S, "low_latency": True}, case),
+    }
+    floors = {m: PingPong(out_size, back_size, **kw) for m, (kw, _) in modes.items()}
     pp_off = PingPong(out_size, back_size, zenoh_shm=False)
-    dist = Distributed(case, factory, segment=steps)
-    floor, floor_off, per_step = [], [], []
+    dists = {m: Distributed(c, factory, segment=steps) for m, (_, c) in modes.items()}
     me = os.getpid()
-    floor_cpu = CpuMeter({"ping": me, "echo": pp.proc.pid})
-    dist_cpu = CpuMeter(
-        {"orchestrator": me}
-        | {n: m.spawned.pid for n, m in dist.cluster.members.items() if m.spawned is not None}
-    )
+    floor_t: dict[str, list[float]] = {m: [] for m in modes}
+    dist_t: dict[str, list[float]] = {m: [] for m in modes}
+    floor_off: list[float] = []
+    floor_cpu = {m: CpuMeter({"ping": me, "echo": floors[m].proc.pid}) for m in modes}
+    dist_cpu = {
+        m: CpuMeter(
+            {"orchestrator": me}
+            | {n: x.spawned.pid for n, x in d.cluster.members.items() if x.spawned is not None}
+        )
+        for m, d in dists.items()
+    }
     try:
-        dist.block(steps)  # warm-up
+        for d in dists.values():
+            d.block(steps)  # warm-up
         for _ in range(args.repeat):  # short interleaved blocks: all see the same load
-            floor.append(floor_cpu.block(pp.block, steps))
-            per_step.append(dist_cpu.block(dist.block, steps))
+            for m in modes:
+                floor_t[m].append(floor_cpu[m].block(floors[m].block, steps))
+                dist_t[m].append(dist_cpu[m].block(dists[m].block, steps))
             floor_off.append(pp_off.block(steps))
     finally:
-        pp.close()
-        pp_off.close()
-    f, d, f_off = min(floor), min(per_step), min(floor_off)
-    ratios = sorted(x / y for x, y in zip(per_step, floor, strict=True))
-    ratios_off = sorted(x / y for x, y in zip(per_step, floor_off, strict=True))
-    median = float(np.median(ratios))
+        for pp in (*floors.values(), pp_off):
+            pp.close()
+        for m in ("block", "low latency"):
+            dists.pop(m).close()
+    dist = dists["poll"]
+
+    def ratio(num: list[float], den: list[float]) -> tuple[float, float]:
+        r = sorted(x / y for x, y in zip(num, den, strict=True))
+        return float(np.median(r)), r[0]
+
+    bare = floor_t["block"]
     print(
-        f"floor (bare zenoh ping-pong)   {f * 1e6:8.1f} us/round trip  (best; median "
-        f"{np.median(floor) * 1e6:.0f}; zenoh shared memory on, as in the transport)"
+        f"floor, bare ping-pong          {min(bare) * 1e6:8.1f} us/round trip  (best; median "
+        f"{np.median(bare) * 1e6:.0f}; blocking recv(), zenoh shared memory on: the issue's floor)"
     )
     print(
-        f"floor, zenoh shm off           {f_off * 1e6:8.1f} us/round trip  (best; median "
+        f"floor, zenoh shm off           {min(floor_off) * 1e6:8.1f} us/round trip  (best; median "
         f"{np.median(floor_off) * 1e6:.0f}; transport/shared_memory/enabled = false)"
     )
+    for m, label in (("poll", "polling recv"), ("low latency", "polling + low latency")):
+        f = floor_t[m]
+        print(
+            f"floor, {label:23s} {min(f) * 1e6:8.1f} us/round trip  (best; median "
+            f"{np.median(f) * 1e6:.0f}; the components' StepSubscriber"
+            + (", zenoh's low-latency transport)" if m == "low latency" else ")")
+        )
+    labels = {
+        "block": "poll_us = 0, no low lat.",
+        "poll": f"poll_us = {POLL_S * 1e6:.0f}, no low lat.",
+        "low latency": "default (low latency)",
+    }
+    for m in modes:
+        t = dist_t[m]
+        med, best = ratio(t, floor_t[m])
+        med_bare, best_bare = ratio(t, bare)
+        print(
+            f"distributed RC-19, {labels[m]:24s} {min(t) * 1e6:6.1f} us/step (best; median "
+            f"{np.median(t) * 1e6:.0f}); / the same mode's floor {med:.2f} (best pair "
+            f"{best:.2f}); / the bare floor {med_bare:.2f} (best pair {best_bare:.2f}); "
+            "target <= 1.3"
+        )
     print(
-        f"distributed RC-19 step         {d * 1e6:8.1f} us/step        (best; median "
-        f"{np.median(per_step) * 1e6:.0f})"
+        f"cpu per round trip, bare floor {floor_cpu['block'].line()} (all threads; "
+        f"{os.cpu_count()} cores)"
     )
-    print(
-        f"ratio distributed / floor      {median:8.2f}   median of {len(ratios)} interleaved "
-        f"pairs (best pair {ratios[0]:.2f}; best/best {d / f:.2f}); target <= 1.3"
-    )
-    print(
-        f"ratio against the shm-off floor {float(np.median(ratios_off)):7.2f}   (median; "
-        f"best/best {d / f_off:.2f})"
-    )
-    print(f"  excess over the floor        {(d - f) * 1e6:8.1f} us/step (compute + envelopes)")
-    print(
-        f"cpu per round trip, floor      {floor_cpu.line()} (all threads; {os.cpu_count()} cores)"
-    )
-    print(f"cpu per step, distributed      {dist_cpu.line()}")
+    for m in modes:
+        print(f"cpu per step, distributed, {m:12s} {dist_cpu[m].line()}")
     local = _in_process(case, 3000)
     print(f"in-process RC-19 step          {local * 1e6:8.1f} us/step")
-    print(
-        f"  lower bound of the ratio     {(f + local) / f:8.2f}   (best floor + in-process step) / "
-        f"best floor: both components' steps are on the critical path of every round trip; "
-        f"{(np.median(floor) + local) / np.median(floor):.2f} with the median floor"
-    )
+    for m in modes:
+        f = min(floor_t[m])
+        print(
+            f"  lower bound / {m:12s} floor {(f + local) / f:6.2f}   (best floor + in-process "
+            "step) / best floor: both components' steps are on the critical path"
+        )
     from orchestrator.transport.distributed import run_distributed
 
     n_full = 10000  # long enough to amortize the schedule start and the warm-up
@@ -484,7 +549,7 @@ def _ensembles(factory: str | None, tmp: Path, repeat: int) -> None:
             finally:
                 ens.close()
         bcase = _case(3 * n + 400, tmp)
-        epp = PingPong(*_message_sizes(b))
+        epp = PingPong(*_message_sizes(b), poll_s=POLL_S)
         try:
             ef = min(epp.block(n) for _ in range(2))
         finally:

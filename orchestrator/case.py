@@ -32,7 +32,7 @@ Sections (all optional except where noted; defaults are the RC-19 setup)::
                   connect, router ("tcp/<host>:<port>" | "tls/<host>:<port>"),
                   tls = {root_ca, certificate, private_key, mutual,
                   verify_name_on_connect}, access_control, timeout_s, lease_s
-    [transport]   run_id
+    [transport]   run_id, poll_us (us), low_latency (true | false | "auto")
 """
 
 from __future__ import annotations
@@ -481,7 +481,21 @@ class Components(_Section):
 
 
 class Transport(_Section):
+    """Run-wide transport settings of the component processes (spawned or remote)."""
+
     run_id: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    poll_us: float = Field(
+        1000.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="how long a component polls for its next step message before it "
+        "blocks, microseconds (0: block at once)",
+    )
+    low_latency: bool | Literal["auto"] = Field(
+        "auto",
+        description="zenoh's low-latency transport: true, false, or 'auto' (on for a "
+        "single run with every component spawned on this host and messages under 60 kB)",
+    )
 
 
 class _KeyError(ValueError):
@@ -540,6 +554,22 @@ class Case(_Section):
                 "in-process FMU structure): it redoes steps or evaluates the fluid inside "
                 "the structure's Newton loop; use 'loose'",
             )
+        if self.transport.low_latency is True:
+            others = {
+                n: p.where
+                for n, p in (
+                    ("structure", self.components.structure),
+                    ("fluid", self.components.fluid),
+                )
+                if p.where != "spawn"
+            }
+            if others:
+                raise _KeyError(
+                    "transport.low_latency",
+                    f"needs every component where = 'spawn' (got {others}): zenoh's low-latency "
+                    "transport does not fragment messages, so large ones must go through the "
+                    "shared memory of one host",
+                )
         return self
 
     @property

@@ -70,6 +70,11 @@ def serve(args: argparse.Namespace) -> int:
         settings = type(settings)(**{**settings.__dict__, "connect": tuple(args.connect)})
     if args.lease is not None:
         settings = type(settings)(**{**settings.__dict__, "lease_s": float(args.lease)})
+    if args.low_latency is not None:
+        settings = type(settings)(**{**settings.__dict__, "low_latency": bool(args.low_latency)})
+    poll_us = case.transport.poll_us if args.poll_us is None else float(args.poll_us)
+    if not (0.0 <= poll_us < float("inf")):
+        raise SetupError("--poll-us", f"must be finite and >= 0, got {args.poll_us}")
     factory = _factory(case, args.name, args.factory)
     session = open_session(settings)
     # SIGTERM ends the process cleanly (the session closes, the token vanishes)
@@ -77,7 +82,13 @@ def serve(args: argparse.Namespace) -> int:
     host = None
     try:
         host = ComponentHost(
-            session, run_id, args.name, UPSTREAM[args.name], factory, wait_s=args.wait
+            session,
+            run_id,
+            args.name,
+            UPSTREAM[args.name],
+            factory,
+            wait_s=args.wait,
+            poll_s=poll_us * 1e-6,
         )
         gc.freeze()  # this process's modules and component are never garbage: skip them
         log.info("%s serving run %r on %s", args.name, run_id, list(settings.listen))
@@ -122,6 +133,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="zenoh endpoints to connect to (default: from the case)",
     )
     p.add_argument("--lease", type=float, help="zenoh transport lease, s (default: lease_s)")
+    p.add_argument(
+        "--poll-us",
+        type=float,
+        help="poll for each step message this long before blocking, us (default: "
+        "[transport] poll_us)",
+    )
+    p.add_argument(
+        "--low-latency",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="zenoh's low-latency transport (default: [transport] low_latency)",
+    )
     p.add_argument(
         "--wait",
         type=float,

@@ -58,6 +58,7 @@ from orchestrator.transport.host import FOLLOWER, LEADER, Schedule
 from orchestrator.transport.launch import Spawned
 from orchestrator.transport.remote import Liveliness, RemoteComponent
 from orchestrator.transport.session import (
+    LOW_LATENCY_MAX_BYTES,
     SessionSettings,
     TlsSettings,
     free_tcp_port,
@@ -150,6 +151,7 @@ def component_settings(
         lease_s=p.lease_s,
         tls=_tls(p),
         access_control=p.access_control,
+        low_latency=case.transport.low_latency is True,
     )
 
 
@@ -179,6 +181,11 @@ class Cluster:
     factory : str, optional
         ``module:function`` building a spawned process's component as
         ``function(case, name)`` (default: :func:`orchestrator.assembly.make_component`).
+    low_latency : bool, optional
+        Zenoh's low-latency transport for every process of the run; default:
+        on only for ``[transport] low_latency = true``. :func:`run_distributed`
+        passes :func:`low_latency_for` the case (``"auto"`` resolved); keep it
+        off for an ensemble (its messages are too large).
     """
 
     def __init__(
@@ -188,8 +195,12 @@ class Cluster:
         run_id: str | None = None,
         log_dir: Path | None = None,
         factory: str | None = None,
+        low_latency: bool | None = None,
     ) -> None:
         self.factory = factory
+        self.low_latency = (
+            case.transport.low_latency is True if low_latency is None else bool(low_latency)
+        )
         self.case = case
         self.run_id = run_id_of(case, run_id)
         self.members = {
@@ -280,6 +291,7 @@ class Cluster:
             lease_s=first.lease_s,
             tls=tls,
             access_control=acl,
+            low_latency=self.low_latency,
         )
 
     def start(self) -> Cluster:
@@ -323,6 +335,9 @@ class Cluster:
                 repr(cs.lease_s),
                 "--wait",
                 repr(max(m.timeout_s, 10.0) + 30.0),
+                "--poll-us",
+                repr(self.case.transport.poll_us),
+                "--low-latency" if self.low_latency else "--no-low-latency",
                 "--listen",
                 *cs.listen,
                 "--connect",
@@ -447,6 +462,12 @@ class Cluster:
                 groups=tuple(groups),
             ).to_wire()
         )
+        extra = {}
+        if self.low_latency:
+            # record batches under the low-latency message limit: rows of
+            # q and qdot (8 bytes per modal coordinate each), half the limit
+            row = 16 * self.case.rom.n_modes * max(1, sum(groups))
+            extra["record_max"] = max(1, (LOW_LATENCY_MAX_BYTES // 2) // row)
         structure.run(
             Schedule(
                 k0,
@@ -457,6 +478,7 @@ class Cluster:
                 record=record,
                 send=FLUID_READS,
                 groups=tuple(groups),
+                **extra,
             ).to_wire()
         )
 
@@ -786,6 +808,43 @@ class StreamingLooseScheme(CouplingScheme):
         return super().get_state()
 
 
+def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:
+    """Whether a single (not ensemble) run of ``case`` uses zenoh's low-latency
+    transport: ``[transport] low_latency``, with ``"auto"`` resolved to on when
+    every component is spawned (one host) and the messages fit.
+
+    The largest messages of a single run carry the three kinematic fields
+    (``n_nodes`` float64 each): the structure's step messages and its replies
+    to ``initialize`` and ``outputs``; record batches are kept under the limit
+    by the schedule.
+
+    Raises
+    ------
+    SetupError
+        ``low_latency = true`` with ``n_nodes`` too many for
+        :data:`~orchestrator.transport.session.LOW_LATENCY_MAX_BYTES`.
+    """
+    wanted = case.transport.low_latency
+    if wanted is False:
+        return False
+    if wanted == "auto" and any(_placement(case, n).where != "spawn" for n in COMPONENTS):
+        return False
+    if n_nodes is not None and not _fits_low_latency(n_nodes):
+        if wanted == "auto":
+            return False
+        raise SetupError(
+            "transport.low_latency",
+            f"the {n_nodes} surface nodes make messages over zenoh's low-latency limit of "
+            f"{LOW_LATENCY_MAX_BYTES} bytes; set it to false",
+        )
+    return True
+
+
+def _fits_low_latency(n_nodes: int) -> bool:
+    # three float64 fields of n_nodes and the envelope, generously
+    return 3 * 8 * n_nodes + 1024 <= LOW_LATENCY_MAX_BYTES
+
+
 def assemble_distributed(case: Any, cluster: Cluster, *, rom: Any = None) -> Any:
     """Initialize the remote components as :func:`orchestrator.assembly.assemble`
     does the local ones; returns an :class:`~orchestrator.assembly.Assembly`
@@ -803,6 +862,12 @@ def assemble_distributed(case: Any, cluster: Cluster, *, rom: Any = None) -> Any
     if rom is None:
         rom = make_rom(case)
     structure, fluid = cluster.handles["structure"], cluster.handles["fluid"]
+    if cluster.low_latency and not _fits_low_latency(rom.nodes.shape[0]):
+        raise SetupError(
+            "transport.low_latency",
+            f"{rom.nodes.shape[0]} surface nodes make messages over zenoh's low-latency "
+            f"limit of {LOW_LATENCY_MAX_BYTES} bytes; set it to false",
+        )
     d = structure.describe()
     nodes = d.nodes if d.nodes is not None else rom.nodes
     if not np.array_equal(np.asarray(nodes), rom.nodes):
@@ -854,13 +919,21 @@ def run_distributed(
     StepProtocolError
         A message out of protocol during the run; what was recorded is kept.
     """
+    from orchestrator.assembly import make_rom
     from orchestrator.run import start_run
 
     t_setup = time.perf_counter()
-    cluster = Cluster(case, run_id=run_id, log_dir=None, factory=factory)
+    rom = make_rom(case)
+    cluster = Cluster(
+        case,
+        run_id=run_id,
+        log_dir=None,
+        factory=factory,
+        low_latency=low_latency_for(case, rom.nodes.shape[0]),
+    )
     try:
         cluster.start()
-        asm = assemble_distributed(case, cluster)
+        asm = assemble_distributed(case, cluster, rom=rom)
         return start_run(case, asm, rundir, t_setup)
     finally:
         cluster.close()
@@ -900,10 +973,11 @@ def resume_distributed(
     for name in COMPONENTS:
         if name not in ck.states:
             raise SetupError("rundir", f"the checkpoint has no state for {name!r}")
-    cluster = Cluster(case, run_id=run_id)
+    rom = load_rom(rundir / "rom.h5")
+    cluster = Cluster(case, run_id=run_id, low_latency=low_latency_for(case, rom.nodes.shape[0]))
     try:
         cluster.start()
-        asm = assemble_distributed(case, cluster, rom=load_rom(rundir / "rom.h5"))
+        asm = assemble_distributed(case, cluster, rom=rom)
         asm.fluid.set_state(ck.states["fluid"])
         asm.structure.set_state(ck.states["structure"], outputs=ck.scheme["kinematics"])
         asm.scheme.set_state(ck.scheme)

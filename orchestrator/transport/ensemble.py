@@ -177,6 +177,12 @@ def check_ensemble(cases: Sequence[Any]) -> None:
 
     if not cases:
         raise SetupError("ensemble", "needs at least one case")
+    if cases[0].transport.low_latency is True:
+        raise SetupError(
+            "transport.low_latency",
+            "cannot carry an ensemble: its messages (B cases each) go over zenoh's "
+            "64 kB low-latency limit; set it to false for ensembles",
+        )
     ref = cases[0].model_dump(include=set(SHARED_SECTIONS))
     dirs = set()
     for i, c in enumerate(cases):
@@ -280,7 +286,7 @@ def run_ensemble(
         groups = 2 if b_size >= PIPELINE_MIN_SIZE else 1
     sizes = group_sizes(b_size, int(groups))
     t_setup = _time.perf_counter()
-    cluster = Cluster(base, run_id=run_id, factory=factory)
+    cluster = Cluster(base, run_id=run_id, factory=factory, low_latency=False)
     recs: list[Any] = []
     locks = contextlib.ExitStack()
     try:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import queue
 import threading
 import time
@@ -227,6 +228,61 @@ class StepPublisher:
         self.publisher.undeclare()
 
 
+POLL_S = 1e-3
+"""How long, in s, a component polls for its next step message before it
+blocks (the case's ``[transport] poll_us``; 0: block at once)."""
+
+_yield: Callable[[], None] = getattr(os, "sched_yield", lambda: time.sleep(0))
+
+
+class StepSubscriber:
+    """The subscriber of a component's input step messages: polls, then blocks.
+
+    :meth:`recv` tries the subscriber's queue, yielding the CPU between tries
+    (``sched_yield``, which also releases the GIL for zenoh's callbacks), for
+    up to ``poll_s``; then it blocks. A blocked thread is woken through the
+    kernel when zenoh's receive task queues the message, and on a virtual
+    machine through a halted vCPU as well: tens of microseconds per message,
+    twice per round trip. A polling thread sees the message as soon as it is
+    queued (MPI libraries poll the same way). The cost is a core kept busy
+    while the component waits, at most ``poll_s`` per wait.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key : str
+        Key expression to subscribe to.
+    poll_s : float
+        Polling time before blocking, in s (0: block at once).
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, *, poll_s: float = POLL_S) -> None:
+        if not (poll_s >= 0.0 and poll_s < float("inf")):
+            raise ValueError(f"poll_s must be finite and >= 0, got {poll_s}")
+        self.subscriber = session.declare_subscriber(key)
+        self.poll_s = float(poll_s)
+        self.try_recv = self.subscriber.try_recv
+
+    def recv(self) -> zenoh.Sample:
+        """The next message (waits for it as long as it takes)."""
+        try_recv = self.try_recv
+        m = try_recv()
+        if m is not None:
+            return m
+        if self.poll_s > 0.0:
+            now = time.perf_counter
+            deadline = now() + self.poll_s
+            while now() < deadline:
+                _yield()
+                m = try_recv()
+                if m is not None:
+                    return m
+        return self.subscriber.recv()
+
+    def undeclare(self) -> None:
+        self.subscriber.undeclare()
+
+
 class _Abort(Exception):
     """The current schedule must end (peer gone, abort call)."""
 
@@ -248,6 +304,9 @@ class ComponentHost:
         ``factory() -> Component``; called once now and again per ensemble member.
     wait_s : float or None
         How long to wait for an orchestrator before giving up (None: forever).
+    poll_s : float
+        How long to poll for each step message before blocking, in s
+        (:class:`StepSubscriber`).
     """
 
     def __init__(
@@ -259,6 +318,7 @@ class ComponentHost:
         factory: Callable[[], Component],
         *,
         wait_s: float | None = None,
+        poll_s: float = POLL_S,
     ) -> None:
         self.session = session
         self.run_id = keys.check_name("transport.run_id", run_id)
@@ -278,7 +338,7 @@ class ComponentHost:
         self._writers: dict[int | None, wire.StepWriter] = {}
         self._step_now = 0  # the step the schedule is at, for its log lines
         self._in_key = keys.fields(run_id, upstream)
-        self._data = session.declare_subscriber(self._in_key)
+        self._data = StepSubscriber(session, self._in_key, poll_s=poll_s)
         self._pub = StepPublisher(session, keys.fields(run_id, name))
         self._records = session.declare_publisher(
             keys.record(run_id, name), congestion_control=zenoh.CongestionControl.BLOCK

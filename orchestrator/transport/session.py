@@ -46,6 +46,12 @@ and a distributed RC-19 step from 165-375 to 140-175 us. Read once, when the
 process opens its first session; spawned processes inherit it."""
 
 
+LOW_LATENCY_MAX_BYTES = 60_000
+"""Largest message, in bytes, a run with ``low_latency`` may send as bytes:
+zenoh's low-latency transport has no fragmentation, so a message over its
+64 kB batch (less the headers) is not delivered."""
+
+
 @dataclass(frozen=True)
 class TlsSettings:
     """TLS files for ``tls/...`` endpoints (PEM paths).
@@ -103,6 +109,13 @@ class SessionSettings:
         Path of a JSON5 file with zenoh's ``access_control`` object.
     config_file : str, optional
         A full zenoh JSON5 config applied first (the settings above override it).
+    low_latency : bool
+        Zenoh's low-latency unicast transport (``transport/unicast/lowlatency``,
+        with QoS off as it requires): a put writes to the socket from the
+        calling thread instead of handing the message to zenoh's transmit
+        task. It does not fragment: every message must fit in one batch (64
+        kB) or travel through shared memory; see :data:`LOW_LATENCY_MAX_BYTES`.
+        Both ends of a link must enable it (zenoh falls back otherwise).
     """
 
     listen: tuple[str, ...] = ()
@@ -113,6 +126,7 @@ class SessionSettings:
     tls: TlsSettings | None = None
     access_control: str | None = None
     config_file: str | None = None
+    low_latency: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -172,6 +186,9 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
         ("transport.lease_s", "transport/link/tx/lease", lease_ms),
         ("transport.lease_s", "transport/link/tx/keep_alive", 4),
     ]
+    if settings.low_latency:
+        entries.append(("transport.low_latency", "transport/unicast/lowlatency", True))
+        entries.append(("transport.low_latency", "transport/unicast/qos/enabled", False))
     tls = settings.tls
     if tls is not None:
         tls_prefix = "transport/link/tls"
