@@ -88,9 +88,24 @@ def test_compiled_pressure_is_bit_for_bit_the_numpy_one(name, opts):
     ref = model.pressure(w, dwdx, dwdt, out=np.empty(N))  # out= takes the numpy path
     np.testing.assert_array_equal(fast, ref)
     assert fast is not model.pressure(w, dwdx, dwdt)  # a new array each call
-    # the batched (B, N) evaluation is numpy: row by row the same bits
-    batch = model.pressure(np.stack([w, w]), np.stack([dwdx, dwdx]), np.stack([dwdt, dwdt]))
-    np.testing.assert_array_equal(batch[1], fast)
+    # the batched (B, N) evaluation (one C call) is row by row the same bits,
+    # and so is the numpy path on the batch (out=)
+    rows = 1e-3 * rng.standard_normal((3, 4, N)) * np.array([1, 10, 2000])[:, None, None]
+    rows[:, 2] = w, dwdx, dwdt
+    batch = model.pressure(*rows)
+    assert batch.shape == (4, N) and model.verified is batch
+    np.testing.assert_array_equal(batch[2], fast)
+    for i in range(4):
+        np.testing.assert_array_equal(batch[i], model.pressure(*rows[:, i]))
+    np.testing.assert_array_equal(batch, model.pressure(*rows, out=np.empty((4, N))))
+    # a non-contiguous batch (a column slice) gives the same bits as its copy
+    wide = np.repeat(rows, 2, axis=2)[:, :, ::2]
+    np.testing.assert_array_equal(model.pressure(*wide), batch)
+    # one bad value anywhere in the batch: not verified
+    bad_rows = rows.copy()
+    bad_rows[2, 3, N - 1] = np.nan
+    model.pressure(*bad_rows)
+    assert model.verified is None
     # the C pass checks its result: finite and > 0 is "verified", anything else not
     p = model.pressure(w, dwdx, dwdt)
     assert model.verified is p

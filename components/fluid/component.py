@@ -278,7 +278,7 @@ class FluidComponent:
                 isfinite(p.dot(p)) and (self._positive or _min(p) > 0.0)
             )
         else:
-            ok = p.min() > 0.0 and isfinite(p.sum())
+            ok = (self._verifies and model.verified is p) or (p.min() > 0.0 and isfinite(p.sum()))
         if not ok:
             self._diagnose(p, (w, dwdx, dwdt), t)
         return p

@@ -152,6 +152,8 @@ def _native() -> Any:
         if lib:
             lib.pt_pressure.restype = ctypes.c_int
             lib.pt_pressure.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 8
+            lib.pt_pressure_batch.restype = ctypes.c_int
+            lib.pt_pressure_batch.argtypes = [ctypes.c_int] * 3 + [ctypes.c_void_p] * 8
         _NATIVE = lib
     return _NATIVE or None
 
@@ -259,6 +261,25 @@ class PistonTheory(FluidModel):
         )
         return dwdx, dwdt, p, lib.pt_pressure, args, arrays
 
+    def _pressure_batch(self, dwdx: np.ndarray, dwdt: np.ndarray) -> np.ndarray:
+        """The compiled evaluation of an ensemble's (B, N) kinematics in one call
+        (each row bit for bit the (N,) evaluation)."""
+        dwdx, dwdt = np.ascontiguousarray(dwdx), np.ascontiguousarray(dwdt)
+        p = np.empty(dwdx.shape)
+        b, n = dwdx.shape
+        arrays = self._fast[5]
+        bad = _native().pt_pressure_batch(
+            self.order,
+            b,
+            n,
+            *(a.ctypes.data for a in arrays[:5]),
+            dwdx.ctypes.data,
+            dwdt.ctypes.data,
+            p.ctypes.data,
+        )
+        self.verified = None if bad else p
+        return p
+
     def _lower_bound(self) -> float:
         """A lower bound of p over all finite kinematics, Pa (-inf if there is none).
 
@@ -323,6 +344,18 @@ class PistonTheory(FluidModel):
             p = bp.copy()
             self.verified = None if bad else p
             return p
+        if (
+            fast is not None
+            and out is None
+            and type(dwdx) is np.ndarray
+            and type(dwdt) is np.ndarray
+            and dwdx.dtype is _F64
+            and dwdt.dtype is _F64
+            and dwdx.ndim == 2
+            and dwdx.shape == dwdt.shape
+            and dwdx.shape[1] == fast[0].shape[0]
+        ):
+            return self._pressure_batch(dwdx, dwdt)
         self.verified = None
         vn = self._piston_velocity(dwdx, dwdt)
         if self.order == 1:

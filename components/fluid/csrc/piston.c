@@ -10,6 +10,7 @@
  * bit for bit the vectorized numpy evaluation of the same formula.
  * Returns the number of values that are not finite and > 0 (NaN compares
  * false), so the caller needs no second pass to check them.
+ * pt_pressure_batch does the same row by row for an ensemble (B, N).
  * Compiled on first use by components.structure.kernel.compiled_library.
  */
 #include <float.h>
@@ -43,6 +44,22 @@ int pt_pressure(int order, int N, const double *restrict U, const double *restri
             p[i] = ((vn * A3[i] + A2[i]) * vn + A1[i]) * vn + pl[i];
             bad += !((p[i] > 0.0) & (p[i] <= DBL_MAX));
         }
+    }
+    return bad;
+}
+
+/* pt_pressure on B stacked rows of N nodes (an ensemble, row-major (B, N)):
+ * each row exactly as pt_pressure evaluates it, one call for the ensemble. */
+int pt_pressure_batch(int order, int B, int N, const double *restrict U,
+                      const double *restrict A1, const double *restrict A2,
+                      const double *restrict A3, const double *restrict pl,
+                      const double *restrict dwdx, const double *restrict dwdt,
+                      double *restrict p)
+{
+    int b, bad = 0;
+    for (b = 0; b < B; ++b) {
+        const size_t o = (size_t)b * (size_t)N;
+        bad += pt_pressure(order, N, U, A1, A2, A3, pl, dwdx + o, dwdt + o, p + o);
     }
     return bad;
 }
