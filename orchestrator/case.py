@@ -497,6 +497,13 @@ class Transport(_Section):
         "single run with every component spawned on this host and messages under 60 kB)",
     )
 
+    @field_validator("low_latency", mode="before")
+    @classmethod
+    def _low_latency(cls, v: Any) -> Any:
+        if v is True or v is False or v == "auto":
+            return v
+        raise ValueError(f"must be true, false or 'auto', got {v!r}")
+
 
 class _KeyError(ValueError):
     """A check inside a section, naming the key relative to that section."""

@@ -288,3 +288,78 @@ def documented(*words: str) -> str:
     found = [b for b in _blocks("toml") if all(w in b for w in words)]
     assert len(found) == 1, (words, len(found))
     return found[0]
+
+
+# -- [transport] poll_us and low_latency ------------------------------------------
+
+SPAWN = '[components.structure]\nwhere = "spawn"\n[components.fluid]\nwhere = "spawn"\n'
+
+
+@pytest.mark.parametrize(
+    "text, field, words",
+    [
+        ("poll_us = -1.0", "transport.poll_us", "greater than or equal to 0"),
+        ("poll_us = inf", "transport.poll_us", "finite number"),
+        ('low_latency = "sometimes"', "transport.low_latency", "auto"),
+    ],
+)
+def test_bad_transport_section_names_the_key(text, field, words) -> None:
+    with pytest.raises(SetupError) as info:
+        parse_case(f"{SPAWN}[transport]\n{text}\n")
+    assert info.value.field.startswith(field), info.value
+    assert words in str(info.value), info.value
+
+
+@pytest.mark.parametrize("where", ["local", "remote"])
+def test_forced_low_latency_needs_spawned_components(where) -> None:
+    eps = 'endpoints = ["tcp/127.0.0.1:7452"]\n' if where == "remote" else ""
+    text = (
+        f'[components.structure]\nwhere = "spawn"\n[components.fluid]\nwhere = "{where}"\n{eps}'
+        "[transport]\nlow_latency = true\n"
+    )
+    with pytest.raises(SetupError) as info:
+        parse_case(text)
+    assert info.value.field == "transport.low_latency"
+    assert "where = 'spawn'" in info.value.message and "fragment" in info.value.message
+
+
+def test_low_latency_auto_resolves_per_run() -> None:
+    from orchestrator.transport.distributed import Cluster, low_latency_for
+    from orchestrator.transport.session import LOW_LATENCY_MAX_BYTES
+
+    spawned = parse_case(SPAWN)
+    assert spawned.transport.low_latency == "auto"
+    assert spawned.transport.poll_us == 1000.0
+    # auto: on for spawned components whose messages fit, off otherwise
+    assert low_latency_for(spawned) and low_latency_for(spawned, 861)
+    too_many = LOW_LATENCY_MAX_BYTES // 24  # three float64 fields of this many nodes do not fit
+    assert not low_latency_for(spawned, too_many)
+    remote = parse_case(_two('endpoints = ["tcp/127.0.0.1:7451"]\n'))
+    assert not low_latency_for(remote, 861)
+    off = parse_case(f"{SPAWN}[transport]\nlow_latency = false\n")
+    assert not low_latency_for(off, 861)
+    forced = parse_case(f"{SPAWN}[transport]\nlow_latency = true\n")
+    assert low_latency_for(forced, 861)
+    with pytest.raises(SetupError) as info:
+        low_latency_for(forced, too_many)
+    assert info.value.field == "transport.low_latency" and "set it to false" in str(info.value)
+    # a Cluster made directly turns it on only when the case says true
+    assert not Cluster(spawned).low_latency and Cluster(forced).low_latency
+
+
+def test_low_latency_session_settings_reach_zenoh() -> None:
+    on = build_config(SessionSettings(listen=("tcp/127.0.0.1:7451",), low_latency=True))
+    off = build_config(SessionSettings(listen=("tcp/127.0.0.1:7451",)))
+    assert on.get_json("transport/unicast/lowlatency") == "true"
+    assert on.get_json("transport/unicast/qos/enabled") == "false"
+    assert off.get_json("transport/unicast/lowlatency") == "false"
+
+
+def test_an_ensemble_refuses_forced_low_latency(tmp_path) -> None:
+    from orchestrator.transport.ensemble import check_ensemble
+
+    forced = parse_case(f"{SPAWN}[transport]\nlow_latency = true\n")
+    with pytest.raises(SetupError) as info:
+        check_ensemble([forced])
+    assert info.value.field == "transport.low_latency" and "ensemble" in info.value.message
+    check_ensemble([parse_case(SPAWN)])  # auto: the ensemble runs without it

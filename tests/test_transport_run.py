@@ -88,8 +88,22 @@ def _assert_same(a, b) -> None:
 
 
 @pytest.mark.timeout(90)
-def test_spawned_run_equals_in_process_bit_for_bit(tmp_path, rom_file, reference) -> None:
-    result = run_distributed(_case(tmp_path, rom_file, "spawned", placement=SPAWN))
+@pytest.mark.parametrize(
+    "transport",
+    [
+        "",  # the default: polling, and zenoh's low-latency transport ("auto")
+        "[transport]\nlow_latency = false\npoll_us = 0.0\n",  # blocking, zenoh's queues
+    ],
+    ids=["default", "blocking"],
+)
+def test_spawned_run_equals_in_process_bit_for_bit(
+    tmp_path, rom_file, reference, transport
+) -> None:
+    from orchestrator.transport.distributed import low_latency_for
+
+    case = _case(tmp_path, rom_file, "spawned", placement=SPAWN + transport)
+    assert low_latency_for(case, 861) is (not transport)
+    result = run_distributed(case)
     got = read_results(result.rundir)
     _assert_same(reference, got)
     assert got.attrs["status"] == "completed"
