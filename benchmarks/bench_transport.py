@@ -9,22 +9,31 @@ All figures come from one run on this machine, loopback only:
   settings (``open_session``: zenoh runtime threads and zenoh's default shared
   memory included) and the same publisher as the transport
   (:class:`~orchestrator.transport.host.StepPublisher`: express, blocking,
-  explicit shared memory for messages of 64 kB and more), blocking ``recv()``
-  and ``to_bytes()`` on both sides, with payloads of exactly the sizes of a
-  distributed RC-19 step (the structure's fields message out, the fluid's
-  pressure message back). No encoding, no physics: the floor. ``floor, zenoh
-  shm off`` is the same with ``transport/shared_memory/enabled = false`` on
-  both sides (what a peer without shared memory gets).
+  explicit shared memory for messages of 64 kB and more) and ``to_bytes()`` of
+  each message, with payloads of exactly the sizes of a distributed RC-19 step
+  (the structure's fields message out, the fluid's pressure message back). No
+  encoding, no physics. Four of them: ``bare``, a blocking ``recv()`` on both
+  sides (a plain zenoh subscriber: the issue's floor); ``zenoh shm off``, the
+  same with ``transport/shared_memory/enabled = false`` (what a peer without
+  shared memory gets); ``polling recv``, the components'
+  :class:`~orchestrator.transport.host.StepSubscriber` (polls 1 ms, then
+  blocks); ``polling + low latency``, that and zenoh's low-latency transport.
 * ``distributed``: per-step wall time of the RC-19 case with both components
   spawned (one round trip per step: structure -> fluid -> structure; the
-  orchestrator only takes batched records). Target: <= 1.3 x floor. The
-  ``lower bound`` line is (floor + in-process step) / floor: the structure's
-  and the fluid's steps are both on the critical path of every round trip.
+  orchestrator only takes batched records), in three transport modes:
+  ``[transport] poll_us = 0, low_latency = false`` (blocking), ``low_latency =
+  false`` (polling) and the default (polling, and ``low_latency = "auto"``,
+  which is on for this run). Each mode is divided by its own floor (the same
+  waiting and transport) and by the bare floor; the ratio is the median over
+  the interleaved pairs. Target: <= 1.3 x floor. The ``lower bound`` lines are
+  (floor + in-process step) / floor: the structure's and the fluid's steps are
+  both on the critical path of every round trip.
 * ``run_distributed``: the same through the whole ``panel-cosim run`` path
   (recorder, probes), loop time per step, and the orchestrator's CPU per step.
 * ``in-process``: the same steps in one process, for scale.
 * ``ensemble B``: per case-step cost with B cases per exchange (B = 1, 8, 64),
-  same processes, stacked payloads. Target at 64: <= 15 us. Under it: the
+  same processes, stacked payloads (low latency off: the messages are too
+  large for it). Target at 64: <= 15 us. Under it: the polling
   ping-pong floor of the B-case payloads and the same batched steps in one
   process, per case-step (their sum bounds the unpipelined ensemble from
   below). At B = 64 the ensemble also runs pipelined, split into G = 2 and 4
@@ -33,15 +42,15 @@ All figures come from one run on this machine, loopback only:
   schedule, so the idle clusters stand still); the ratio against G = 1 is the
   median over the rounds. ``--ensembles-only`` runs just these lines.
 * ``cpu``: CPU time per round trip / step of each process (all its threads,
-  zenoh's included), over the same interleaved blocks: where the time goes
-  when the cores are saturated.
+  zenoh's included), over the same interleaved blocks (a polling process
+  counts its polling).
 * ``detection``: time from SIGKILL / SIGSTOP of the fluid process to the
   orchestrator's fault (liveliness token gone; lease 1 s for the stop).
   Target: <= 2 s.
 
-Floor and distributed blocks are interleaved ``--repeat`` times; the ratio is
-the median over the pairs (each pair ran under about the same load on this
-shared machine), with the best of each also shown.
+Floor and distributed blocks of every mode are interleaved ``--repeat``
+times; a ratio is the median over the pairs (each pair ran under about the
+same load on this shared machine), with the best pair also shown.
 """
 
 from __future__ import annotations
@@ -452,9 +461,9 @@ def main() -> None:
     finally:
         for pp in (*floors.values(), pp_off):
             pp.close()
-        for m in ("block", "low latency"):
+        for m in ("block", "poll"):
             dists.pop(m).close()
-    dist = dists["poll"]
+    dist = dists["low latency"]  # the mode run_distributed takes for this case
 
     def ratio(num: list[float], den: list[float]) -> tuple[float, float]:
         r = sorted(x / y for x, y in zip(num, den, strict=True))
