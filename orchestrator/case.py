@@ -68,9 +68,10 @@ def _as_tuple(v: Any) -> Any:
 
 class _Section(BaseModel):
     """Base of every case section: frozen, strict about unknown keys and types
-    (a number written as a string is an error, not silently converted)."""
+    (a number written as a string is an error, not silently converted; NaN and
+    infinite numbers are errors too)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def _resolve(path: str | None, info: ValidationInfo) -> str | None:

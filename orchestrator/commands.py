@@ -1,6 +1,7 @@
 """The ``run``, ``resume`` and ``summary`` commands of ``panel-cosim``.
 
     panel-cosim run CASE [--duration S] [--dt S] [-o DIR] [--no-progress] [--no-plots]
+    panel-cosim ensemble CASE [CASE ...] [--vary KEY=V1,V2,...] [--groups G] [...]
     panel-cosim resume RUNDIR [--duration S]
     panel-cosim summary RUNDIR [--transient S] [--json]
 
@@ -39,6 +40,53 @@ def _run(args: argparse.Namespace) -> int:
     result = run(case, rundir)
     print(format_summary(result.summary))
     print(f"results: {result.rundir}")
+    return 0
+
+
+def _vary(text: str) -> tuple[str, list]:
+    """``KEY=V1,V2,...`` as (key, values), each value read as a TOML value."""
+    import tomllib
+
+    from components.errors import SetupError
+
+    key, sep, rest = text.partition("=")
+    if not sep or not key.strip() or not rest.strip():
+        raise SetupError("--vary", f"expected KEY=V1,V2,..., got {text!r}")
+    values = []
+    for item in rest.split(","):
+        try:
+            values.append(tomllib.loads(f"v = {item.strip()}")["v"])
+        except tomllib.TOMLDecodeError:
+            raise SetupError("--vary", f"{item.strip()!r} is not a number or TOML value") from None
+    return key.strip(), values
+
+
+def _ensemble(args: argparse.Namespace) -> int:
+    from components.errors import SetupError
+    from orchestrator.case import load_case
+    from orchestrator.transport.ensemble import run_ensemble, vary
+
+    cases = [load_case(c) for c in args.cases]
+    if args.vary is not None:
+        if len(cases) != 1:
+            raise SetupError("--vary", "takes one case file (the members are made from it)")
+        cases = vary(cases[0], *_vary(args.vary))
+    overrides: dict[str, dict] = {}
+    if args.duration is not None:
+        overrides.setdefault("time", {})["duration"] = args.duration
+    if args.no_progress:
+        overrides.setdefault("output", {})["progress"] = False
+    if args.no_plots:
+        overrides.setdefault("output", {})["plots"] = False
+    if overrides:
+        cases = [c.with_overrides(**overrides) for c in cases]
+    results = run_ensemble(cases, groups=args.groups)
+    for c, r in zip(cases, results, strict=True):
+        s = r.summary
+        print(
+            f"{c.case.name}: {r.status}, {r.steps} steps, results: {r.rundir}"
+            + (f" (loop {s['wall_seconds']:.2f} s for all)" if "wall_seconds" in s else "")
+        )
     return 0
 
 
@@ -84,6 +132,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="no PNG plots")
     p.set_defaults(func=_run)
+
+    p = subparsers.add_parser(
+        "ensemble",
+        help="run several cases in lock-step through one structure and one fluid process",
+        description="Run cases that differ only in [load] and [initial] as one ensemble: "
+        "every exchange carries all of them (components spawned or remote). Each case "
+        "gets its own run directory, bit for bit its single run.",
+    )
+    p.add_argument("cases", nargs="+", metavar="CASE", help="case files (TOML)")
+    p.add_argument(
+        "--vary",
+        metavar="KEY=V1,V2,...",
+        help="members from one case file, one per value of a [load] or [initial] key "
+        "(e.g. load.delta_T=0,5,10,15)",
+    )
+    p.add_argument(
+        "--groups",
+        type=int,
+        help="groups in flight at once (pipelined; default 2 from 16 cases on, else 1)",
+    )
+    p.add_argument("--duration", type=_positive, help="override time.duration, s")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    p.set_defaults(func=_ensemble)
 
     p = subparsers.add_parser("resume", help="continue a run from its last checkpoint")
     p.add_argument("rundir", help="run directory")

@@ -47,6 +47,16 @@ ROOT = Path(__file__).resolve().parents[1]
         ),
         ("[time\ndt = 1\n", "case", "not valid TOML"),
         ("[load]\np_c = 5e4\ndelta_p_mean = 0.0\n", "load.delta_p_mean", "not both"),
+        # NaN and infinities are refused in every section, bounded or not
+        ("[load]\ndelta_T = nan\n", "load.delta_T", "finite number"),
+        ("[load]\ndelta_p_mean = -inf\n", "load.delta_p_mean", "finite number"),
+        ("[load]\np_c = inf\n", "load.p_c", "finite number"),
+        ("[panel]\nthickness = inf\n", "panel.thickness", "finite number"),
+        (
+            "[initial.perturbation]\nmode = 0\nvelocity = nan\n",
+            "initial.perturbation.velocity",
+            "finite number",
+        ),
     ],
 )
 def test_bad_case_names_the_key(tmp_path, text, field, words):

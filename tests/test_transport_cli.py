@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from orchestrator.cli import EXIT_COMPONENT, EXIT_OK
@@ -104,3 +105,94 @@ def test_rc19_remote_runs_from_the_documented_command_lines(tmp_path) -> None:
             stop(p)
         for f in logs.values():
             f.close()
+
+
+# -- panel-cosim ensemble -------------------------------------------------------------
+
+
+def _ensemble_case(tmp_path: Path, rom_file: Path, where: str = "spawn") -> Path:
+    path = tmp_path / "row.toml"
+    path.write_text(
+        f"""
+[case]
+name = "row"
+[rom]
+source = "file"
+path = "{rom_file}"
+calibration_f1 = 260.0
+[time]
+duration = 0.0015
+[output]
+directory = "{tmp_path / "out"}"
+progress = false
+plots = false
+[components.structure]
+where = "{where}"
+[components.fluid]
+where = "{where}"
+"""
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def rom_file(tmp_path_factory, rc19_rom_calibrated):
+    from components.structure.romfile import save_rom
+
+    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
+    save_rom(rc19_rom_calibrated, path)
+    return path
+
+
+@pytest.mark.timeout(120)
+def test_ensemble_command_varies_a_load_key_and_each_member_is_its_single_run(
+    tmp_path, rom_file, capsys
+) -> None:
+    from orchestrator.case import load_case
+    from orchestrator.cli import main
+    from orchestrator.run import run
+
+    case = _ensemble_case(tmp_path, rom_file)
+    argv = ["ensemble", str(case), "--vary", "load.delta_T=10.0,13.6", "--groups", "2"]
+    assert main(argv) == EXIT_OK
+    out = capsys.readouterr().out
+    for dT in ("10.0", "13.6"):
+        member = tmp_path / "out" / f"row_delta_T_{dT}"
+        assert f"row_delta_T_{dT}: completed" in out and member.is_dir()
+        got = read_results(member)
+        # the same case with that delta_T, alone and in process
+        single = load_case(case).with_overrides(
+            load={"delta_T": float(dT)},
+            output={"directory": str(tmp_path / f"single-{dT}")},
+            components={"structure": {"where": "local"}, "fluid": {"where": "local"}},
+        )
+        ref = read_results(run(single).rundir)
+        assert got.rows == ref.rows == 151
+        for name in ("time", "q", "qdot", "probe_w"):
+            assert getattr(got, name).tobytes() == getattr(ref, name).tobytes(), (dT, name)
+    # the members differ: delta_T moves the static equilibrium
+    a, b = (read_results(tmp_path / "out" / f"row_delta_T_{d}").q for d in ("10.0", "13.6"))
+    assert not np.array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        (["--vary", "flow.mach=1.5,2.0"], "--vary"),  # shared by the members
+        (["--vary", "load.delta_T=ten"], "--vary"),  # not a value
+        (["--vary", "load.delta_T"], "--vary"),  # no values
+        (["--vary", "load.dT=1,2"], "load.dT"),  # no such key
+        (["--vary", "load.delta_T=nan,1"], "load.delta_T"),  # refused by the case
+        (["--groups", "3"], "ensemble.groups"),  # more groups than cases
+    ],
+)
+def test_ensemble_command_bad_input_exits_2_and_writes_nothing(
+    tmp_path, rom_file, capsys, extra, field
+) -> None:
+    from orchestrator.cli import EXIT_SETUP, main
+
+    case = _ensemble_case(tmp_path, rom_file)
+    assert main(["ensemble", str(case), *extra]) == EXIT_SETUP
+    err = capsys.readouterr().err
+    assert f"error: {field}" in err and "Traceback" not in err, err
+    assert not (tmp_path / "out").exists()

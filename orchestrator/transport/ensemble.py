@@ -16,6 +16,7 @@ the per-member loop.
 
 from __future__ import annotations
 
+import copy
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -199,6 +200,74 @@ def check_ensemble(cases: Sequence[Any]) -> None:
         if d in dirs:
             raise SetupError(f"ensemble.cases[{i}].output.directory", f"{d} is used twice")
         dirs.add(d)
+
+
+def vary(case: Any, key: str, values: Sequence[Any]) -> list[Any]:
+    """Ensemble members of ``case`` that differ in one key (a row of a response map).
+
+    Parameters
+    ----------
+    case : Case
+        The base case.
+    key : str
+        Dotted case key, ``section.name`` or deeper (``load.delta_T``,
+        ``load.p_c``, ``initial.perturbation.velocity``); an ensemble can vary
+        ``[load]`` and ``[initial]`` only (see :data:`SHARED_SECTIONS`).
+    values : sequence
+        One value per member, in the key's unit.
+
+    Returns
+    -------
+    list of Case
+        Member ``i`` has ``key = values[i]``, the name ``<name>_<leaf>_<value>``
+        and its own run directory (``{name}`` in ``output.directory``, or a
+        subdirectory of it named after the member).
+
+    Raises
+    ------
+    SetupError
+        ``--vary`` for a malformed key or a section members must share; the
+        key itself (with the member in the message) for a value the case
+        refuses.
+    """
+    from components.errors import SetupError
+
+    parts = key.split(".")
+    if len(parts) < 2 or not all(parts):
+        raise SetupError("--vary", f"{key!r} is not a dotted case key such as load.delta_T")
+    if parts[0] in SHARED_SECTIONS or parts[0] in ("case", "output", "transport"):
+        raise SetupError(
+            "--vary",
+            f"[{parts[0]}] is shared by every ensemble member; members differ in [load] "
+            "and [initial] only",
+        )
+    if not values:
+        raise SetupError("--vary", f"{key}: needs at least one value")
+    base = case.model_dump(exclude={"source_text", "base_dir"}, exclude_none=True)
+    if parts[0] not in base:
+        raise SetupError("--vary", f"{key}: no section [{parts[0]}] in a case")
+    template = case.output.directory
+    members = []
+    for i, value in enumerate(values):
+        section = copy.deepcopy(base[parts[0]])
+        node = section
+        for p in parts[1:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise SetupError("--vary", f"{key}: {p!r} is not a table")
+        node[parts[-1]] = value
+        name = f"{case.case.name}_{parts[-1]}_{value}"
+        directory = template if "{name}" in template else f"{template.rstrip('/')}/{name}"
+        try:
+            member = case.with_overrides(
+                **{parts[0]: section},
+                case={"name": name},
+                output={"directory": directory},
+            )
+        except SetupError as exc:
+            raise SetupError(exc.field, f"member {i} ({key} = {value!r}): {exc.message}") from None
+        members.append(member)
+    return members
 
 
 PIPELINE_MIN_SIZE = 16
