@@ -134,7 +134,11 @@ def test_component_implements_the_contract():
     assert isinstance(comp, Component)
     assert set(static) == {"p_l", "T_aw"} and static["p_l"].shape == (N,)
     desc = comp.describe()
-    assert [f.name for f in desc.reads] == ["w", "dwdx", "dwdt"]
+    # piston theory reads the slope and the velocity only (v_n = U w' + ẇ)
+    assert [(f.name, f.shape, f.unit) for f in desc.reads] == [
+        ("dwdx", (N,), "1"),
+        ("dwdt", (N,), "m/s"),
+    ]
     assert [(f.name, f.shape, f.unit) for f in desc.writes] == [("p", (N,), "Pa")]
     _, classical = component("classical", order=1)
     assert set(classical) == {"p_l"}
@@ -204,10 +208,15 @@ def test_bad_step_inputs_name_the_field():
         comp.step(0.0, 1e-5, {"w": good["w"], "dwdx": good["dwdx"]})
     with pytest.raises(ProtocolError, match=r"'dwdx' has shape \(860,\)"):
         comp.step(0.0, 1e-5, {**good, "dwdx": good["dwdx"][:-1]})
-    with pytest.raises(ProtocolError, match="'w' must be real numbers"):
-        comp.step(0.0, 1e-5, {**good, "w": good["w"].astype(complex)})
+    with pytest.raises(ProtocolError, match="'dwdt' must be real numbers"):
+        comp.step(0.0, 1e-5, {**good, "dwdt": good["dwdt"].astype(complex)})
     with pytest.raises(ProtocolError, match="input shapes differ"):
-        comp.step(0.0, 1e-5, {**good, "w": np.zeros((2, N))})
+        comp.step(0.0, 1e-5, {**good, "dwdt": np.zeros((2, N))})
+    # piston theory does not read w: a malformed one is ignored, not checked
+    # (a model that reads w has it checked: tests/test_fluid_reads.py)
+    p = comp.step(0.0, 1e-5, good)["p"]
+    ignored = comp.step(0.0, 1e-5, {**good, "w": np.zeros((2, 7), dtype=complex)})["p"]
+    assert ignored.tobytes() == p.tobytes()
     nan = good["dwdt"].copy()
     nan[17] = np.nan
     with pytest.raises(NonFiniteError, match="'dwdt' is NaN or infinite at node 17") as err:

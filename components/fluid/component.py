@@ -13,6 +13,12 @@ that states a positive ``pressure_lower_bound`` (Pa; piston theory of order 2)
 is checked for finiteness alone, and one whose ``verified`` attribute is the
 array it just returned (compiled piston theory: checked in its C pass) is not
 checked again.
+
+The component reads the kinematic fields its model declares
+(:attr:`~components.fluid.model.FluidModel.reads`): piston theory reads
+``dwdx`` and ``dwdt`` only, so ``describe`` lists those two, a distributed
+run sends only those, and the model gets ``w=None``. A ``w`` given anyway
+(in-process runs pass all three) is ignored for such a model, unchecked.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 
 from components.contract import Description, Fields, FieldSpec, State
 from components.errors import NonFiniteError, ProtocolError, SetupError, SimulationError
+from components.fluid.model import declared_reads
 
 logger = logging.getLogger(__name__)
 
@@ -51,8 +58,10 @@ class FluidComponent:
 
     Notes
     -----
-    ``step`` accepts kinematics of shape (N,) or, for ensembles, (B, N); all
-    three fields must have the same shape. It returns a new array each call.
+    ``step`` accepts kinematics of shape (N,) or, for ensembles, (B, N); the
+    fields the model reads (``model.reads``, checked here: a bad one is a
+    :class:`SetupError` naming ``fluid.model``) must have the same shape, any
+    other field is ignored. It returns a new array each call.
     """
 
     def __init__(self, model: Any, name: str = "fluid") -> None:
@@ -60,6 +69,9 @@ class FluidComponent:
             if not callable(getattr(model, method, None)):
                 raise SetupError("fluid.model", f"{type(model).__name__} has no {method}()")
         self.model = model
+        #: the kinematic fields the model reads, in the order of INPUTS
+        self.reads = declared_reads(model)
+        self._reads_w = "w" in self.reads
         self.name = name
         self._n: int | None = None
         self._static: dict[str, np.ndarray] = {}
@@ -73,7 +85,8 @@ class FluidComponent:
     # -- contract -----------------------------------------------------------------
 
     def describe(self) -> Description:
-        """Fields read (w, dw/dx, dw/dt) and written (p); N is -1 before initialize."""
+        """Fields read (those of ``w``, dw/dx, dw/dt the model reads) and written
+        (p); N is -1 before initialize."""
         n = -1 if self._n is None else self._n
         meta: dict[str, Any] = {
             "model": getattr(self.model, "name", type(self.model).__name__),
@@ -84,7 +97,7 @@ class FluidComponent:
             meta["parameters"] = params()
         return Description(
             name=self.name,
-            reads=tuple(FieldSpec(k, (n,), u) for k, u in INPUTS),
+            reads=tuple(FieldSpec(k, (n,), u) for k, u in INPUTS if k in self.reads),
             writes=(FieldSpec(OUTPUT[0], (n,), OUTPUT[1]),),
             nodes=None,
             meta=meta,
@@ -153,7 +166,9 @@ class FluidComponent:
         t, dt : float
             Time (s) and step (s); the quasi-steady fluid only quotes them in errors.
         inputs : mapping
-            ``w`` (m), ``dwdx`` (1), ``dwdt`` (m/s), each shape (N,) or (B, N).
+            ``w`` (m), ``dwdx`` (1), ``dwdt`` (m/s), each shape (N,) or (B, N):
+            those in :attr:`reads`; ``w`` may be left out for a model that
+            does not read it, and is then ignored (not checked) if given.
 
         Returns
         -------
@@ -183,7 +198,8 @@ class FluidComponent:
         t, dt : float
             Time and step, in s.
         inputs : mapping
-            ``w``, ``dwdx``, ``dwdt``, each shape (B, N).
+            ``w``, ``dwdx``, ``dwdt``, each shape (B, N); as for :meth:`step`,
+            only the fields the members' model reads are used and checked.
 
         Returns
         -------
@@ -196,7 +212,7 @@ class FluidComponent:
         key = first._batch_key()
         if key is not None and all(m._batch_key() == key for m in members[1:]):
             shape = (len(members), first._n)
-            for name, _ in INPUTS:
+            for name in first.reads:
                 if name in inputs and np.shape(inputs[name]) != shape:
                     raise ProtocolError(
                         f"{first.name}: ensemble input {name!r} has shape "
@@ -213,7 +229,7 @@ class FluidComponent:
                 return {OUTPUT[0]: p}
         # Member by member; the bookkeeping only once all have succeeded.
         rows = [
-            m._evaluate(t, {name: inputs[name][i] for name, _ in INPUTS if name in inputs})
+            m._evaluate(t, {name: inputs[name][i] for name in m.reads if name in inputs})
             for i, m in enumerate(members)
         ]
         for m in members:
@@ -245,29 +261,50 @@ class FluidComponent:
         if self._n is None:
             self._check_alive()
             raise SimulationError("step before initialize", component=self.name, time=t)
-        try:
-            w, dwdx, dwdt = inputs["w"], inputs["dwdx"], inputs["dwdt"]
-        except KeyError:
-            w = dwdx = dwdt = None
         # Fast path: float64 arrays of one shape (N,) or (B, N); anything else
         # goes through the checks that convert or name the offending field.
-        if not (
-            type(w) is np.ndarray
-            and type(dwdx) is np.ndarray
-            and type(dwdt) is np.ndarray
-            and w.dtype is _F64
-            and dwdx.dtype is _F64
-            and dwdt.dtype is _F64
-            and w.shape == dwdx.shape == dwdt.shape
-            and w.ndim
-            and w.shape[-1] == self._n
-        ):
-            w, dwdx, dwdt = (self._input(inputs, key) for key, _ in INPUTS)
-            if not (w.shape == dwdx.shape == dwdt.shape):
-                raise ProtocolError(
-                    f"{self.name}: input shapes differ: w {w.shape}, dwdx {dwdx.shape}, "
-                    f"dwdt {dwdt.shape}"
-                )
+        if self._reads_w:
+            try:
+                w, dwdx, dwdt = inputs["w"], inputs["dwdx"], inputs["dwdt"]
+            except KeyError:
+                w = dwdx = dwdt = None
+            if not (
+                type(w) is np.ndarray
+                and type(dwdx) is np.ndarray
+                and type(dwdt) is np.ndarray
+                and w.dtype is _F64
+                and dwdx.dtype is _F64
+                and dwdt.dtype is _F64
+                and w.shape == dwdx.shape == dwdt.shape
+                and w.ndim
+                and w.shape[-1] == self._n
+            ):
+                w, dwdx, dwdt = (self._input(inputs, key) for key, _ in INPUTS)
+                if not (w.shape == dwdx.shape == dwdt.shape):
+                    raise ProtocolError(
+                        f"{self.name}: input shapes differ: w {w.shape}, dwdx {dwdx.shape}, "
+                        f"dwdt {dwdt.shape}"
+                    )
+        else:  # the model does not read w: never look at it
+            w = None
+            try:
+                dwdx, dwdt = inputs["dwdx"], inputs["dwdt"]
+            except KeyError:
+                dwdx = dwdt = None
+            if not (
+                type(dwdx) is np.ndarray
+                and type(dwdt) is np.ndarray
+                and dwdx.dtype is _F64
+                and dwdt.dtype is _F64
+                and dwdx.shape == dwdt.shape
+                and dwdx.ndim
+                and dwdx.shape[-1] == self._n
+            ):
+                dwdx, dwdt = self._input(inputs, "dwdx"), self._input(inputs, "dwdt")
+                if dwdx.shape != dwdt.shape:
+                    raise ProtocolError(
+                        f"{self.name}: input shapes differ: dwdx {dwdx.shape}, dwdt {dwdt.shape}"
+                    )
         model = self.model
         p = model.pressure(w, dwdx, dwdt)
         # the dot product is NaN or infinite when any value is; min catches
@@ -344,8 +381,11 @@ class FluidComponent:
             )
         return a
 
-    def _diagnose(self, p: np.ndarray, inputs: tuple[np.ndarray, ...], t: float) -> None:
+    def _diagnose(self, p: np.ndarray, inputs: tuple[np.ndarray | None, ...], t: float) -> None:
+        # inputs: (w, dwdx, dwdt), w None when the model does not read it
         for (key, _), value in zip(INPUTS, inputs, strict=True):
+            if value is None:
+                continue
             bad = np.flatnonzero(~np.isfinite(value.reshape(-1, self._n)).all(axis=0))
             if bad.size:
                 raise NonFiniteError(

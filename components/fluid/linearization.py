@@ -50,7 +50,7 @@ def piston_L1_L2(local: LocalFlow) -> tuple[np.ndarray, np.ndarray]:
 
 def finite_difference_jacobian(
     pressure: PressureFunction,
-    w: np.ndarray,
+    w: np.ndarray | None,
     dwdx: np.ndarray,
     dwdt: np.ndarray,
     steps: tuple[float, float] = DEFAULT_STEPS,
@@ -63,7 +63,8 @@ def finite_difference_jacobian(
     pressure : callable
         ``pressure(w, dwdx, dwdt) -> p`` with arrays of shape (..., N).
     w, dwdx, dwdt : ndarray, shape (..., N)
-        State at which to differentiate (m, 1, m/s).
+        State at which to differentiate (m, 1, m/s); ``w`` may be None for a
+        model that does not read it (passed on as None).
     steps : (float, float)
         Perturbations of the slope and of the velocity.
     full : bool
@@ -78,18 +79,20 @@ def finite_difference_jacobian(
     dp_dslope, dp_dvel : ndarray
         Shape (..., N), or (N, N) with ``full=True``.
     """
-    w, dwdx, dwdt = (np.asarray(a, dtype=float) for a in (w, dwdx, dwdt))
+    dwdx, dwdt = np.asarray(dwdx, dtype=float), np.asarray(dwdt, dtype=float)
+    if w is not None:
+        w = np.asarray(w, dtype=float)
     hs, hv = steps
     if not full:
         dslope = (pressure(w, dwdx + hs, dwdt) - pressure(w, dwdx - hs, dwdt)) / (2.0 * hs)
         dvel = (pressure(w, dwdx, dwdt + hv) - pressure(w, dwdx, dwdt - hv)) / (2.0 * hv)
         return dslope, dvel
-    if w.ndim != 1:
+    if dwdx.ndim != 1:
         raise ValueError("full=True takes one state (arrays of shape (N,))")
-    n = w.shape[0]
+    n = dwdx.shape[0]
     # One batched call per direction: row k of the batch perturbs node k.
     eye = np.eye(n)
-    wb = np.broadcast_to(w, (n, n))
+    wb = None if w is None else np.broadcast_to(w, (n, n))
     sb = np.broadcast_to(dwdx, (n, n))
     vb = np.broadcast_to(dwdt, (n, n))
     jac_s = (pressure(wb, sb + hs * eye, vb) - pressure(wb, sb - hs * eye, vb)) / (2.0 * hs)

@@ -5,6 +5,14 @@ quasi-steadily, node by node. The fluid component, the linearization and the
 ensemble runner only see this interface, so a user's own model (named in the
 case file by ``package.module:Class``) plugs in with no change to the project.
 
+A model declares the kinematic fields it reads in its ``reads`` class
+attribute, as preCICE's read data or an FMU's inputs: by default all three,
+``("w", "dwdx", "dwdt")``; piston theory, which sees the surface only through
+``v_n = U w' + ẇ``, declares ``("dwdx", "dwdt")``. The fluid component then
+lists only those in its description, and a distributed run sends only those
+from the structure each step (at 861 nodes a third less data per exchange).
+``dwdx`` and ``dwdt`` are always read (:func:`declared_reads`).
+
 Subclass contract (in the manner of :class:`scipy.integrate.OdeSolver`):
 
 1. ``__init__(self, flow, **options)``: take the
@@ -18,10 +26,12 @@ Subclass contract (in the manner of :class:`scipy.integrate.OdeSolver`):
    where the model has it, ``T_aw`` (K, shape (N,)).
 3. ``pressure(w, dwdx, dwdt, out=None)`` returns the flow-side pressure
    (Pa). Inputs have shape ``(..., N)``: leading batch dimensions must
-   broadcast, because ensemble runs evaluate many cases in one call. It must
-   not keep references to its inputs and, when ``out`` is given, write the
-   result into it. It is on the hot path of every coupled step: keep it free
-   of Python loops and temporaries.
+   broadcast, because ensemble runs evaluate many cases in one call. ``w`` is
+   None from the fluid component when the model does not list ``"w"`` in
+   ``reads`` (other callers, such as the linearization, may pass an array,
+   which such a model ignores). It must not keep references to its inputs
+   and, when ``out`` is given, write the result into it. It is on the hot path
+   of every coupled step: keep it free of Python loops and temporaries.
 4. ``jacobian(w, dwdx, dwdt)`` returns ``(dp/dw', dp/dẇ)``, each of shape
    ``(..., N)``: the derivative of the pressure at each node with respect to
    the slope and the normal velocity at the same node (piston-type models are
@@ -36,7 +46,13 @@ from typing import Any
 
 import numpy as np
 
+from components.errors import SetupError
 from components.fluid.linearization import finite_difference_jacobian
+
+KINEMATICS = ("w", "dwdx", "dwdt")
+"""The kinematic fields a fluid model may read, in their canonical order."""
+REQUIRED_READS = ("dwdx", "dwdt")
+"""The fields every fluid model reads (only ``w`` may be left out)."""
 
 
 class FluidModel(ABC):
@@ -46,9 +62,16 @@ class FluidModel(ABC):
     ----------
     name : str
         Short model name used in logs and provenance.
+    reads : tuple of str
+        The kinematic fields :meth:`pressure` depends on: a subset of
+        ``("w", "dwdx", "dwdt")`` (written in that order) that holds ``dwdx``
+        and ``dwdt``. Default: all three. A model that does not list ``"w"`` gets
+        ``w=None`` from the fluid component, and a distributed run does not
+        send it.
     """
 
     name: str = "fluid-model"
+    reads: tuple[str, ...] = KINEMATICS
 
     @abstractmethod
     def bind(self, nodes: np.ndarray) -> dict[str, np.ndarray]:
@@ -70,7 +93,7 @@ class FluidModel(ABC):
     @abstractmethod
     def pressure(
         self,
-        w: np.ndarray,
+        w: np.ndarray | None,
         dwdx: np.ndarray,
         dwdt: np.ndarray,
         out: np.ndarray | None = None,
@@ -79,8 +102,9 @@ class FluidModel(ABC):
 
         Parameters
         ----------
-        w : ndarray, shape (..., N)
-            Displacement, positive into the flow, in m.
+        w : ndarray, shape (..., N), or None
+            Displacement, positive into the flow, in m. None from the fluid
+            component when ``"w"`` is not in :attr:`reads`.
         dwdx : ndarray, shape (..., N)
             Streamwise slope w', dimensionless.
         dwdt : ndarray, shape (..., N)
@@ -95,9 +119,10 @@ class FluidModel(ABC):
         """
 
     def jacobian(
-        self, w: np.ndarray, dwdx: np.ndarray, dwdt: np.ndarray
+        self, w: np.ndarray | None, dwdx: np.ndarray, dwdt: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Nodal derivatives ``(dp/dw', dp/dẇ)`` at the given kinematics.
+        """Nodal derivatives ``(dp/dw', dp/dẇ)`` at the given kinematics
+        (``w`` as for :meth:`pressure`).
 
         Returns
         -------
@@ -111,3 +136,48 @@ class FluidModel(ABC):
     def parameters(self) -> dict[str, Any]:
         """The model's options, for provenance records (JSON-serializable)."""
         return {}
+
+
+def declared_reads(model: Any) -> tuple[str, ...]:
+    """The kinematic fields ``model`` reads, checked, in canonical order.
+
+    Parameters
+    ----------
+    model : FluidModel or any object with the interface
+        Its ``reads`` attribute; a model without one (duck typed) reads all
+        three fields.
+
+    Returns
+    -------
+    tuple of str
+        A subset of :data:`KINEMATICS`, in that order, holding
+        :data:`REQUIRED_READS`.
+
+    Raises
+    ------
+    SetupError
+        ``fluid.model``, naming the model and the offending field: ``reads``
+        is not a sequence of names, names a field that is not one of
+        :data:`KINEMATICS` (or one twice), or leaves out ``dwdx`` or ``dwdt``.
+    """
+    who = f"{type(model).__name__}.reads"
+    reads = getattr(model, "reads", KINEMATICS)
+    if isinstance(reads, str) or not isinstance(reads, (tuple, list)):
+        raise SetupError("fluid.model", f"{who} must be a tuple of field names, got {reads!r}")
+    for name in reads:
+        if name not in KINEMATICS:
+            raise SetupError(
+                "fluid.model",
+                f"{who} names {name!r}, not a field the structure provides; "
+                f"a fluid model reads some of {list(KINEMATICS)}",
+            )
+        if reads.count(name) > 1:
+            raise SetupError("fluid.model", f"{who} names {name!r} twice")
+    for name in REQUIRED_READS:
+        if name not in reads:
+            raise SetupError(
+                "fluid.model",
+                f"{who} = {tuple(reads)!r} leaves out {name!r}: every fluid model reads "
+                f"{list(REQUIRED_READS)} (only 'w' may be left out)",
+            )
+    return tuple(name for name in KINEMATICS if name in reads)

@@ -182,6 +182,8 @@ class PistonTheory(FluidModel):
     """
 
     name = "piston"
+    #: the surface enters only through v_n = U_l w' + ẇ: w itself is not read
+    reads = ("dwdx", "dwdt")
     _orders: tuple[int, ...] = (1, 2, 3)
 
     def __init__(
@@ -316,13 +318,14 @@ class PistonTheory(FluidModel):
 
     def pressure(
         self,
-        w: np.ndarray,
+        w: np.ndarray | None,
         dwdx: np.ndarray,
         dwdt: np.ndarray,
         out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Flow-side pressure p (Pa), shape (..., N); see :class:`FluidModel`.
 
+        ``w`` is not used (None from the fluid component, see ``reads``).
         Not thread-safe on one instance (it reuses a scratch array).
         """
         if self.local is None:
@@ -373,9 +376,9 @@ class PistonTheory(FluidModel):
         return out
 
     def jacobian(
-        self, w: np.ndarray, dwdx: np.ndarray, dwdt: np.ndarray
+        self, w: np.ndarray | None, dwdx: np.ndarray, dwdt: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Analytic ``(dp/dw', dp/dẇ)`` (Pa, Pa s/m), shape (..., N).
+        """Analytic ``(dp/dw', dp/dẇ)`` (Pa, Pa s/m), shape (..., N); ``w`` is not used.
 
         ``dp/dv_n = A1 + 2 A2 v_n + 3 A3 v_n²``, ``dp/dw' = U_l dp/dv_n``.
         At rest they are L1 and L2 of Eq. 15.

@@ -73,6 +73,9 @@ COMPONENTS = ("structure", "fluid")
 UPSTREAM = {"structure": "fluid", "fluid": "structure"}
 """Whose outputs each component reads."""
 FLUID_READS = ("w", "dwdx", "dwdt")
+"""The structure's kinematic fields a fluid may read. The structure publishes
+each step exactly those the fluid declares in its ``describe`` reads
+(piston theory: ``dwdx`` and ``dwdt``; see :func:`fluid_reads`)."""
 SPAWN_START_S = 60.0
 """Least time a spawned process is given to join, s."""
 RECORD = ("q", "qdot")
@@ -476,7 +479,7 @@ class Cluster:
                 LEADER,
                 dict(shapes["structure"]),
                 record=record,
-                send=FLUID_READS,
+                send=tuple(shapes["fluid"]),  # what the fluid reads, nothing more
                 groups=tuple(groups),
                 **extra,
             ).to_wire()
@@ -752,7 +755,7 @@ class StreamingLooseScheme(CouplingScheme):
         s = cluster.handles["structure"].describe()
         f = cluster.handles["fluid"].describe()
         self._shapes = {
-            "fluid": {spec.name: spec.shape for spec in f.reads if spec.name in FLUID_READS},
+            "fluid": fluid_reads(f, s),
             "structure": {
                 spec.name: spec.shape for spec in s.reads if spec.name in STRUCTURE_READS
             },
@@ -806,6 +809,41 @@ class StreamingLooseScheme(CouplingScheme):
         if full is not None:
             self.kinematics = {k: np.array(v) for k, v in full.items()}
         return super().get_state()
+
+
+def fluid_reads(fluid: Any, structure: Any) -> dict[str, tuple[int, ...]]:
+    """The fields the structure sends the fluid each step, with their shapes:
+    the reads the fluid declares in its description (``dwdx`` and ``dwdt`` for
+    piston theory, which never looks at ``w``), in the fluid's order.
+
+    Parameters
+    ----------
+    fluid, structure : Description
+        The components' descriptions (after ``initialize``).
+
+    Raises
+    ------
+    SetupError
+        ``components.fluid``: the fluid reads a field the structure does not
+        provide (not one of :data:`FLUID_READS`), or nothing;
+        ``components.structure``: the structure does not write one the fluid reads.
+    """
+    reads = {spec.name: tuple(spec.shape) for spec in fluid.reads}
+    unknown = [name for name in reads if name not in FLUID_READS]
+    if unknown or not reads:
+        raise SetupError(
+            "components.fluid",
+            f"the fluid reads {list(reads)}: it may read only the structure's kinematic "
+            f"fields {list(FLUID_READS)}" + (f" ({unknown[0]!r} is not one)" if unknown else ""),
+        )
+    writes = {spec.name for spec in structure.writes}
+    missing = [name for name in reads if name not in writes]
+    if missing:
+        raise SetupError(
+            "components.structure",
+            f"does not write {missing[0]!r}, which the fluid reads",
+        )
+    return reads
 
 
 def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:

@@ -116,7 +116,8 @@ class Ensemble:
         Tried in order: a ``point`` attribute of the error, the kernel's
         ``"point N"`` text (N counts from 0 within the batch), a component
         name that only one member has, and, for a non-finite error, the first
-        member whose inputs hold NaN or infinite values.
+        member whose inputs (those its description reads) hold NaN or
+        infinite values.
         """
         point = getattr(exc, "point", None)
         if isinstance(point, int) and 0 <= point < self.size:
@@ -128,8 +129,13 @@ class Ensemble:
         if exc.component is not None and names.count(exc.component) == 1:
             return names.index(exc.component)
         if isinstance(exc, NonFiniteError):
+            # only the fields the members read (a fluid that does not read w
+            # ignores a NaN in it)
+            describe = getattr(self.members[0], "describe", None)
+            read = {f.name for f in describe().reads} if callable(describe) else set(inputs)
+            used = [v for k, v in inputs.items() if k in read]
             for b in range(self.size):
-                if not all(np.all(np.isfinite(v[b])) for v in inputs.values()):
+                if not all(np.all(np.isfinite(v[b])) for v in used):
                     return b
         return None
 
