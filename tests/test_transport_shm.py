@@ -125,3 +125,137 @@ def test_a_pool_that_cannot_grow_puts_bytes_from_then_on_and_says_so(monkeypatch
     assert made == [16 << 20, 8 * len(large)] and pub._pool == 16 << 20
     warnings = [r for r in caplog.records if "shared memory" in r.getMessage()]
     assert len(warnings) == 1 and "no room" in warnings[0].getMessage()
+
+
+def _ensemble_fields(seed: int) -> dict[str, np.ndarray]:
+    """A B = 64 structure message's outputs: 1.3 MB on the wire."""
+    rng = np.random.default_rng(seed)
+    return {k: rng.standard_normal((64, 861)) for k in ("w", "dwdx", "dwdt")}
+
+
+def test_write_to_writes_the_bytes_of_write_whatever_the_buffer_held():
+    """Every byte is written (the buffer starts as garbage), the step, the time
+    and a group included; non-contiguous arrays go in C order."""
+    fields = _ensemble_fields(2)
+    fields["dwdx"] = np.asfortranarray(fields["dwdx"])
+    writer = wire.StepWriter(RUN, "structure", {k: v.shape for k, v in fields.items()}, group=3)
+    buf = bytearray(b"\xa5" * writer.size)
+    assert writer.write_to(buf, 2**40 + 3, 0.123456789, fields)
+    assert buf == writer.write(2**40 + 3, 0.123456789, fields)
+    env = wire.decode(bytes(buf), run_id=RUN)
+    assert (env.step, env.t, env.group) == (2**40 + 3, 0.123456789, 3)
+    for k, v in fields.items():
+        assert np.array_equal(env.fields[k], v)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"w": np.zeros((64, 861))},  # a field missing
+        {"w": np.zeros((64, 860)), "dwdx": np.zeros((64, 861)), "dwdt": np.zeros((64, 861))},
+        {
+            "w": np.zeros((64, 861), np.float32),
+            "dwdx": np.zeros((64, 861)),
+            "dwdt": np.zeros((64, 861)),
+        },
+        {"w": np.zeros((64, 861)), "dwdx": np.zeros((64, 861)), "p": np.zeros((64, 861))},
+    ],
+    ids=["missing", "shape", "dtype", "name"],
+)
+def test_write_to_refuses_other_fields_and_writes_nothing(bad):
+    writer = wire.StepWriter(RUN, "structure", {k: (64, 861) for k in ("w", "dwdx", "dwdt")})
+    buf = bytearray(b"\xa5" * writer.size)
+    assert not writer.write_to(buf, 1, 1e-5, bad)
+    assert buf == b"\xa5" * writer.size
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    "mode", ["shm", "receiver without shm", "publisher without shm"], ids=lambda m: m
+)
+def test_put_step_delivers_the_bytes_of_write(mode):
+    """Between two sessions on loopback, ``put_step`` delivers exactly the bytes
+    ``StepWriter.write`` returns, step after step, as a shared-memory buffer to a
+    peer that negotiated shared memory, as bytes to one that did not and from a
+    publisher without shared memory; a wrong-shape outputs dict is refused."""
+    ep = loopback_endpoint(free_tcp_port())
+    rx_settings = peer_settings([ep], [])
+    if mode == "receiver without shm":
+        rx_settings = replace(rx_settings, extra={"transport/shared_memory/enabled": False})
+    rx = open_session(rx_settings)
+    tx = open_session(peer_settings([], [ep]))
+    key = "panelcosim/shmtest/fields/structure"
+    try:
+        sub = rx.declare_subscriber(key)
+        pub = host.StepPublisher(tx, key, shm=mode != "publisher without shm")
+        shapes = {k: (64, 861) for k in ("w", "dwdx", "dwdt")}
+        writer = wire.StepWriter(RUN, "structure", shapes)
+        reference = wire.StepWriter(RUN, "structure", shapes)  # the old path's bytes
+        assert writer.size >= host.SHM_MIN_BYTES
+        probe = _ensemble_fields(0)
+        sample = None
+        deadline = time.monotonic() + 10
+        while sample is None and time.monotonic() < deadline:  # until the routes are up
+            assert pub.put_step(writer, 0, 0.0, probe)
+            sample = _next(sub, 0.2)
+        assert sample is not None, "no message arrived"
+        while _next(sub, 0.2) is not None:  # late probes
+            pass
+        for k in range(1, 6):
+            fields = _ensemble_fields(k)
+            assert pub.put_step(writer, k, k * 1e-5, fields)
+            sample = _next(sub, 5.0)
+            assert sample is not None, f"step {k} did not arrive"
+            got = sample.payload.to_bytes()
+            assert got == bytes(reference.write(k, k * 1e-5, fields))
+            if mode != "publisher without shm":  # (zenoh's own shm transport may kick in)
+                assert (sample.payload.as_shm() is not None) == (mode == "shm")
+            env = wire.decode(got, run_id=RUN)
+            assert (env.kind, env.sender, env.step, env.t) == ("fields", "structure", k, k * 1e-5)
+            for name, v in fields.items():
+                assert np.array_equal(env.fields[name], v)
+        wrong = {**_ensemble_fields(9), "w": np.zeros((64, 860))}
+        assert not pub.put_step(writer, 6, 6e-5, wrong)
+        assert _next(sub, 0.3) is None, "a refused message was published"
+        pub.undeclare()
+        sub.undeclare()
+    finally:
+        tx.close()
+        rx.close()
+
+
+def test_put_step_falls_back_to_write_when_no_buffer_can_be_allocated(monkeypatch, caplog):
+    """A full pool: the message goes out as ``write`` made it, with one warning;
+    small messages never ask for a buffer."""
+    from zenoh import shm
+
+    class Provider:
+        allocs = 0
+
+        @staticmethod
+        def default_backend(size):
+            return Provider()
+
+        def alloc(self, n, policy=None):
+            Provider.allocs += 1
+            raise RuntimeError("pool full")
+
+    monkeypatch.setattr(shm, "ShmProvider", Provider)
+    session = _Session()
+    pub = host.StepPublisher(session, "panelcosim/shmtest/fields/structure")
+    fields = _ensemble_fields(4)
+    writer = wire.StepWriter(RUN, "structure", {k: v.shape for k, v in fields.items()})
+    small = {"x": np.arange(4.0)}
+    small_writer = wire.StepWriter(RUN, "structure", {"x": (4,)})
+    expected = wire.StepWriter(RUN, "structure", {k: v.shape for k, v in fields.items()})
+    sent = session.publisher.sent  # the writer's own buffer: check each at once
+    with caplog.at_level("WARNING", logger=host.__name__):
+        for k in (5, 6):
+            assert pub.put_step(writer, k, k * 1e-5, fields)
+            assert bytes(sent[-1]) == bytes(expected.write(k, k * 1e-5, fields))
+        assert pub.put_step(small_writer, 6, 6e-5, small)
+        assert bytes(sent[-1]) == bytes(small_writer.write(6, 6e-5, small))
+        assert not pub.put_step(writer, 7, 7e-5, small)
+    assert len(sent) == 3 and Provider.allocs == 3  # the refused message tried one too
+    warnings = [r for r in caplog.records if "shared memory" in r.getMessage()]
+    assert len(warnings) == 1 and "pool full" in warnings[0].getMessage()

@@ -153,7 +153,9 @@ class StepPublisher:
 
     :meth:`put` sends a message of at least :data:`SHM_MIN_BYTES` through a
     shared-memory buffer when one can be allocated (never blocking for it),
-    anything else as is.
+    anything else as is. :meth:`put_step` does the same with a message a
+    :class:`~orchestrator.transport.wire.StepWriter` writes, straight into the
+    shared-memory buffer.
 
     Parameters
     ----------
@@ -184,6 +186,36 @@ class StepPublisher:
                 self.publisher.put(buf)
                 return
         self.publisher.put(msg)
+
+    def put_step(
+        self, writer: wire.StepWriter, step: int, t: float, fields: Mapping[str, np.ndarray]
+    ) -> bool:
+        """Publish ``writer``'s message of ``step`` at time ``t`` (s).
+
+        The same bytes as ``put(writer.write(step, t, fields))``. A message of
+        at least :data:`SHM_MIN_BYTES` is written straight into a fresh
+        shared-memory buffer (:meth:`~orchestrator.transport.wire.StepWriter.write_to`),
+        without the copy into the writer's own buffer; when none can be
+        allocated, and for smaller messages, it goes through ``writer.write``.
+
+        Returns
+        -------
+        bool
+            False, with nothing published, when ``fields`` does not have the
+            names, shapes and dtype of ``writer`` (encode the message otherwise).
+        """
+        if self._shm and writer.size >= SHM_MIN_BYTES:
+            buf = self._alloc(writer.size)
+            if buf is not None:
+                if not writer.write_to(buf, step, t, fields):
+                    return False  # the buffer goes back to the pool
+                self.publisher.put(buf)
+                return True
+        msg = writer.write(step, t, fields)
+        if msg is None:
+            return False
+        self.publisher.put(msg)
+        return True
 
     def _alloc(self, n: int) -> Any:
         """A shared-memory buffer of ``n`` bytes, or None to put ``n`` bytes as is.
@@ -590,20 +622,17 @@ class ComponentHost:
                 raise ProtocolError(
                     f"schedule asks to send {exc.args[0]!r}, not an output"
                 ) from None
-        msg: bytes | bytearray | None = None
         writer = self._writers.get(group)
-        if writer is not None:  # its buffer: put copies it before the next write
-            msg = writer.write(k, k * dt, outputs)
-        if msg is None:  # first message, or other names/shapes/dtypes: (re)build the layout
+        if writer is None or not self._pub.put_step(writer, k, k * dt, outputs):
+            # first message, or other names/shapes/dtypes: (re)build the layout
             if all(type(a) is np.ndarray and a.dtype == np.float64 for a in outputs.values()):
                 shapes = {n: a.shape for n, a in outputs.items()}
                 writer = self._writers[group] = wire.StepWriter(
                     self.run_id, self.name, shapes, group
                 )
-                msg = writer.write(k, k * dt, outputs)
+                self._pub.put_step(writer, k, k * dt, outputs)
             else:
-                msg = wire.encode_step(self.run_id, self.name, k, k * dt, outputs, group)
-        self._pub.put(msg)
+                self._pub.put(wire.encode_step(self.run_id, self.name, k, k * dt, outputs, group))
         if group is None:
             self._published = (k, ())
 

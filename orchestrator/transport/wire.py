@@ -458,7 +458,9 @@ class StepWriter:
     in the step, the time and the array bytes (one copy of each array) and
     returns the writer's own buffer, valid until the next :meth:`write`: hand
     it to ``Publisher.put`` at once (zenoh copies a ``bytearray`` when it is
-    put), or take ``bytes()`` of it. It decodes with :func:`decode` to the same envelope as
+    put), or take ``bytes()`` of it. :meth:`write_to` writes the same bytes
+    into a buffer of the caller's (a zenoh shared-memory buffer), without the
+    writer's own in between. It decodes with :func:`decode` to the same envelope as
     ``encode(run_id, "fields", sender, step, t, fields)``; only the msgpack
     width of ``step`` (always int64) and the order of the fields (by name) may
     differ, both free in the protocol.
@@ -471,6 +473,13 @@ class StepWriter:
         The fields (float64) and their shapes.
     group : int, optional
         The group of a pipelined ensemble whose messages this writes (version 2).
+
+    Attributes
+    ----------
+    layout : _Layout
+        The message's byte layout.
+    size : int
+        Length of every message of this writer, in bytes.
     """
 
     def __init__(
@@ -481,11 +490,16 @@ class StepWriter:
         group: int | None = None,
     ) -> None:
         self.layout = _Layout(run_id, sender, shapes, group)
+        self.size = len(self.layout.template)
         self._buf = bytearray(self.layout.template)
         self._views = [
             (name, shape, np.frombuffer(self._buf, dtype=_F8, count=n, offset=o).reshape(shape))
             for name, o, n, shape in self.layout.arrays
         ]
+        # write_to's pieces: the constant bytes between step, time and arrays
+        # (writing the whole template first would write the array bytes twice)
+        self._constant = [(at, at + len(b), b) for at, b in self.layout.constant if b]
+        self._slots = [(name, shape, o, o + n * 8) for name, o, n, shape in self.layout.arrays]
 
     def write(self, step: int, t: float, fields: Mapping[str, np.ndarray]) -> bytearray | None:
         """The message of ``step`` at time ``t`` (s), or None when ``fields`` does not
@@ -500,6 +514,68 @@ class StepWriter:
         _STEP.pack_into(self._buf, self.layout.step_at, step)
         _TIME.pack_into(self._buf, self.layout.t_at, t)
         return self._buf
+
+    def write_to(self, buf: Any, step: int, t: float, fields: Mapping[str, np.ndarray]) -> bool:
+        """Write the message of ``step`` at time ``t`` (s) into ``buf``.
+
+        Parameters
+        ----------
+        buf : object with slice assignment
+            A buffer of exactly :attr:`size` bytes, assigned slice by slice
+            (``buf[a:b] = piece``, ``piece`` a ``bytes`` or a buffer): a
+            ``bytearray`` or a zenoh ``ZShmMut``. Its bytes become those
+            :meth:`write` returns; every byte is written.
+        step : int
+            Step index.
+        t : float
+            Simulated time, in s.
+        fields : mapping of str to ndarray
+            The arrays, as for :meth:`write`.
+
+        Returns
+        -------
+        bool
+            False, with nothing written, when ``fields`` does not have exactly
+            the float64 arrays and shapes of this writer (use :func:`encode`).
+
+        Notes
+        -----
+        Only the constant bytes between the step, the time and the arrays are
+        written, not the whole template: that would write the array bytes
+        twice. An array goes in from its own memory where ``buf`` takes a
+        buffer (a ``bytearray`` does), else through a short-lived ``bytes``
+        copy (``ZShmMut`` of eclipse-zenoh 1.10 takes only ``bytes`` and
+        ``bytearray``), which stays in cache, unlike the writer's own buffer.
+        """
+        if len(fields) != len(self._slots):
+            return False
+        arrays = []
+        for name, shape, _, _ in self._slots:
+            a = fields.get(name)
+            if type(a) is not np.ndarray or a.dtype != _F8 or a.shape != shape:
+                return False
+            arrays.append(a)
+        for lo, hi, piece in self._constant:
+            buf[lo:hi] = piece
+        at = self.layout.step_at
+        buf[at : at + 8] = _STEP.pack(step)
+        at = self.layout.t_at
+        buf[at : at + 8] = _TIME.pack(t)
+        raw = type(buf) not in _BYTES_ONLY
+        for (_, _, lo, hi), a in zip(self._slots, arrays, strict=True):
+            if raw and a.flags.c_contiguous:
+                try:  # the array's own bytes, no copy on the way
+                    buf[lo:hi] = memoryview(a).cast("B")
+                    continue
+                except TypeError:  # takes bytes and bytearray only (zenoh 1.10 ZShmMut)
+                    _BYTES_ONLY.add(type(buf))
+                    raw = False
+            buf[lo:hi] = a.tobytes()  # C order; a short-lived copy, hot in cache
+        return True
+
+
+_BYTES_ONLY: set[type] = set()
+"""Buffer types whose slice assignment refuses a memoryview (learnt on first use)."""
 
 
 class StepReader:
