@@ -148,6 +148,35 @@ def test_write_to_writes_the_bytes_of_write_whatever_the_buffer_held():
         assert np.array_equal(env.fields[k], v)
 
 
+class _BytesOnly:
+    """A buffer that, like zenoh 1.10's ``ZShmMut``, takes only bytes and bytearray."""
+
+    def __init__(self, n: int) -> None:
+        self.data = bytearray(b"\xa5" * n)
+
+    def __setitem__(self, key: slice, value) -> None:
+        if not isinstance(value, (bytes, bytearray)):
+            raise TypeError("expected bytes like argument")
+        if len(value) != len(range(*key.indices(len(self.data)))):
+            raise ValueError("lvalue and rvalue have different structures")
+        self.data[key] = value
+
+
+def test_write_to_a_buffer_taking_only_bytes_stages_each_array():
+    """Arrays of two sizes, one of them non-contiguous, written step after step
+    through the writer's staging buffers: the bytes of ``write`` each time."""
+    shapes = {"a": (64, 861), "b": (64, 861), "q": (15,), "empty": (0, 861)}
+    writer = wire.StepWriter(RUN, "structure", shapes)
+    reference = wire.StepWriter(RUN, "structure", shapes)
+    rng = np.random.default_rng(5)
+    for k in range(3):
+        fields = {n: rng.standard_normal(s) for n, s in shapes.items()}
+        fields["b"] = np.asfortranarray(fields["b"])
+        buf = _BytesOnly(writer.size)
+        assert writer.write_to(buf, k, k * 1e-5, fields)
+        assert buf.data == reference.write(k, k * 1e-5, fields)
+
+
 @pytest.mark.parametrize(
     "bad",
     [

@@ -496,10 +496,17 @@ class StepWriter:
             (name, shape, np.frombuffer(self._buf, dtype=_F8, count=n, offset=o).reshape(shape))
             for name, o, n, shape in self.layout.arrays
         ]
-        # write_to's pieces: the constant bytes between step, time and arrays
-        # (writing the whole template first would write the array bytes twice)
-        self._constant = [(at, at + len(b), b) for at, b in self.layout.constant if b]
-        self._slots = [(name, shape, o, o + n * 8) for name, o, n, shape in self.layout.arrays]
+        # write_to's pieces, the array bytes written once: the head (the
+        # template up to the first array, step and time in it), then per array
+        # its data and the constant bytes up to the next one (or the end)
+        tmpl, arrays = self.layout.template, self.layout.arrays
+        self._head = bytearray(tmpl[: arrays[0][1] if arrays else len(tmpl)])
+        ends = [o for _, o, _, _ in arrays[1:]] + [len(tmpl)]
+        self._slots = [
+            (name, shape, o, o + n * 8, end, tmpl[o + n * 8 : end])
+            for (name, o, n, shape), end in zip(arrays, ends, strict=True)
+        ]
+        self._stages: list[tuple[bytearray, np.ndarray]] | None = None
 
     def write(self, step: int, t: float, fields: Mapping[str, np.ndarray]) -> bytearray | None:
         """The message of ``step`` at time ``t`` (s), or None when ``fields`` does not
@@ -540,38 +547,54 @@ class StepWriter:
 
         Notes
         -----
-        Only the constant bytes between the step, the time and the arrays are
-        written, not the whole template: that would write the array bytes
-        twice. An array goes in from its own memory where ``buf`` takes a
-        buffer (a ``bytearray`` does), else through a short-lived ``bytes``
-        copy (``ZShmMut`` of eclipse-zenoh 1.10 takes only ``bytes`` and
-        ``bytearray``), which stays in cache, unlike the writer's own buffer.
+        The template up to the first array (with the step and the time) and
+        the constant bytes after each array are written, not the whole
+        template: that would write the array bytes twice. An array goes in from
+        its own memory where ``buf`` takes a buffer (a ``bytearray`` does).
+        ``ZShmMut`` of eclipse-zenoh 1.10 takes only ``bytes`` and
+        ``bytearray``: an array then goes through a staging ``bytearray`` of
+        the writer's, one array large and reused for every array (so it stays
+        in cache, unlike a whole message). Like :meth:`write`, ``write_to``
+        uses buffers of the writer's: not in two threads at once.
         """
         if len(fields) != len(self._slots):
             return False
         arrays = []
-        for name, shape, _, _ in self._slots:
+        for name, shape, *_ in self._slots:
             a = fields.get(name)
             if type(a) is not np.ndarray or a.dtype != _F8 or a.shape != shape:
                 return False
             arrays.append(a)
-        for lo, hi, piece in self._constant:
-            buf[lo:hi] = piece
-        at = self.layout.step_at
-        buf[at : at + 8] = _STEP.pack(step)
-        at = self.layout.t_at
-        buf[at : at + 8] = _TIME.pack(t)
+        head = self._head
+        _STEP.pack_into(head, self.layout.step_at, step)
+        _TIME.pack_into(head, self.layout.t_at, t)
+        buf[0 : len(head)] = head
         raw = type(buf) not in _BYTES_ONLY
-        for (_, _, lo, hi), a in zip(self._slots, arrays, strict=True):
-            if raw and a.flags.c_contiguous:
-                try:  # the array's own bytes, no copy on the way
-                    buf[lo:hi] = memoryview(a).cast("B")
-                    continue
-                except TypeError:  # takes bytes and bytearray only (zenoh 1.10 ZShmMut)
-                    _BYTES_ONLY.add(type(buf))
-                    raw = False
-            buf[lo:hi] = a.tobytes()  # C order; a short-lived copy, hot in cache
+        for i, ((_, _, lo, hi, end, tail), a) in enumerate(zip(self._slots, arrays, strict=True)):
+            if lo != hi:
+                if raw and a.flags.c_contiguous:
+                    try:  # the array's own bytes, no copy on the way
+                        buf[lo:hi] = memoryview(a).cast("B")
+                        lo = hi
+                    except TypeError:  # bytes and bytearray only
+                        _BYTES_ONLY.add(type(buf))
+                        raw = False
+                if lo != hi:
+                    stage, view = (self._stages or self._staging())[i]
+                    view[...] = a  # C order
+                    buf[lo:hi] = stage
+            buf[hi:end] = tail
         return True
+
+    def _staging(self) -> list[tuple[bytearray, np.ndarray]]:
+        """Per array: a staging buffer of its size (one per size) and a view on it."""
+        if self._stages is None:
+            by_size: dict[int, bytearray] = {}
+            self._stages = []
+            for _, shape, lo, hi, _, _ in self._slots:
+                stage = by_size.setdefault(hi - lo, bytearray(hi - lo))
+                self._stages.append((stage, np.frombuffer(stage, dtype=_F8).reshape(shape)))
+        return self._stages
 
 
 _BYTES_ONLY: set[type] = set()
