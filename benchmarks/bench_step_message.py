@@ -17,10 +17,14 @@ interleaved ``--rounds`` times in one process:
   array's size, reused, instead of the whole message's);
 * ``whole template``: the same, but the whole template written first and the
   arrays over it (the alternative ``write_to`` does not take: the array bytes
-  written twice).
+  written twice);
+* ``one copy``: the ceiling, each array's bytes copied once into the buffer
+  (what ``write_to`` does where the buffer takes an array's memory; here the
+  arrays live in ``bytearray`` objects, which ``ZShmMut`` takes).
 
-Two messages: the structure's (``w``, ``dwdx``, ``dwdt``, each (B, 861):
-1.3 MB at B = 64) and the fluid's (``p``, (B, 861): 0.44 MB). Another process
+Three messages: the structure's (``w``, ``dwdx``, ``dwdt``, each (B, 861):
+1.3 MB at B = 64), the structure's when the fluid reads only ``dwdx`` and
+``dwdt`` (piston theory: 0.88 MB) and the fluid's (``p``, (B, 861): 0.44 MB). Another process
 receives each message (``to_bytes()`` as the components read it) and answers
 with one byte before the next is sent, so zenoh really sends every message and
 nothing queues; only the encode + put is timed. The fields cycle through four
@@ -84,6 +88,22 @@ def _whole_template(buf, writer: wire.StepWriter, k: int, t: float, fields) -> N
 _STAGE: dict[int, bytearray] = {}
 
 
+def _one_copy(buf, writer: wire.StepWriter, k: int, t: float, held) -> None:
+    """What ``write_to`` does where ``buf`` takes an array's buffer (a ZShmMut
+    that did would, e.g. zenoh-python built for Python >= 3.11): each array's
+    bytes copied once, here from the ``bytearray`` it lives in."""
+    lay = writer.layout
+    arrays = lay.arrays
+    ends = [o for _, o, _, _ in arrays[1:]] + [len(lay.template)]
+    head = bytearray(lay.template[: arrays[0][1]])
+    head[lay.step_at : lay.step_at + 8] = k.to_bytes(8, "big", signed=True)
+    head[lay.t_at : lay.t_at + 8] = np.array(t, ">f8").tobytes()
+    buf[0 : len(head)] = head
+    for (name, o, n, _), end in zip(arrays, ends, strict=True):
+        buf[o : o + 8 * n] = held[name]
+        buf[o + 8 * n : end] = lay.template[o + 8 * n : end]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--members", type=int, default=64, help="ensemble size B")
@@ -116,10 +136,21 @@ def main() -> None:
         B = args.members
         messages = {
             "structure": ("w", "dwdx", "dwdt"),
+            "structure (dwdx, dwdt only)": ("dwdx", "dwdt"),
             "fluid": ("p",),
         }
-        for sender, names in messages.items():
-            sets = [{k: rng.standard_normal((B, N_NODES)) for k in names} for _ in range(SETS)]
+        for what, names in messages.items():
+            sender = what.split()[0]
+            # the arrays live in bytearrays, for the one-copy way (ordinary
+            # C-contiguous float64 ndarrays for the others)
+            backing = [{k: bytearray(8 * B * N_NODES) for k in names} for _ in range(SETS)]
+            sets = []
+            for held in backing:
+                f = {k: np.frombuffer(b, np.float64).reshape(B, N_NODES) for k, b in held.items()}
+                for a in f.values():
+                    a[...] = rng.standard_normal((B, N_NODES))
+                sets.append(f)
+            held_by = {id(f): held for f, held in zip(sets, backing, strict=True)}
             writer = wire.StepWriter("bench", sender, {k: (B, N_NODES) for k in names})
             reference = wire.StepWriter("bench", sender, {k: (B, N_NODES) for k in names})
 
@@ -134,24 +165,31 @@ def main() -> None:
                 _whole_template(buf, writer, k, t, f)
                 pub.publisher.put(buf)
 
-            ways = {"old": old, "new": new, "whole template": whole}
-            _check_same_bytes(writer, reference, sets[0])
+            def one_copy(k, t, f, writer=writer, held_by=held_by):
+                buf = pub._alloc(writer.size)
+                _one_copy(buf, writer, k, t, held_by[id(f)])
+                pub.publisher.put(buf)
+
+            ways = {"old": old, "new": new, "whole template": whole, "one copy": one_copy}
+            _check_same_bytes(writer, reference, sets[0], backing[0])
             per: dict[str, list[float]] = {w: [] for w in ways}
             for _ in range(args.rounds):
                 for w, put in ways.items():
                     per[w].append(_block(put, acks, sets, args.messages))
-            size = writer.size
-            print(f"{sender} message, B = {B}: {size / 1e6:.2f} MB")
+            print(f"{what} message, B = {B}: {writer.size / 1e6:.2f} MB")
             for w, v in per.items():
                 print(
                     f"  {w:15s} {np.median(v):7.1f} us/message (median over {args.rounds} "
                     f"rounds; best {min(v):.1f})"
                 )
-            ratios = [o / n for o, n in zip(per["old"], per["new"], strict=True)]
-            wt = [o / n for o, n in zip(per["whole template"], per["new"], strict=True)]
+
+            def ratio(a: str, b: str, per=per) -> float:
+                return float(np.median([x / y for x, y in zip(per[a], per[b], strict=True)]))
+
             print(
-                f"  old / new       {np.median(ratios):7.2f} x (median over the rounds; "
-                f"whole template / new {np.median(wt):.2f} x)"
+                f"  old / new       {ratio('old', 'new'):7.2f} x (median over the rounds; "
+                f"whole template / new {ratio('whole template', 'new'):.2f} x; "
+                f"old / one copy {ratio('old', 'one copy'):.2f} x)"
             )
     finally:
         pub.put(b"x")
@@ -159,13 +197,14 @@ def main() -> None:
         s.close()
 
 
-def _check_same_bytes(writer: wire.StepWriter, reference: wire.StepWriter, fields) -> None:
-    """The three ways write the same bytes (tests/test_transport_shm.py checks them on the wire)."""
+def _check_same_bytes(writer: wire.StepWriter, reference: wire.StepWriter, fields, held) -> None:
+    """The four ways write the same bytes (tests/test_transport_shm.py checks them on the wire)."""
     expected = reference.write(9, 9e-5, fields)
-    direct, whole = bytearray(b"\xa5" * writer.size), bytearray(b"\xa5" * writer.size)
-    assert writer.write_to(direct, 9, 9e-5, fields)
-    _whole_template(whole, writer, 9, 9e-5, fields)
-    assert direct == expected and whole == expected, "the ways disagree"
+    bufs = [bytearray(b"\xa5" * writer.size) for _ in range(3)]
+    assert writer.write_to(bufs[0], 9, 9e-5, fields)
+    _whole_template(bufs[1], writer, 9, 9e-5, fields)
+    _one_copy(bufs[2], writer, 9, 9e-5, held)
+    assert all(b == expected for b in bufs), "the ways disagree"
 
 
 def _block(put, acks: StepSubscriber, sets, n: int) -> float:
