@@ -235,9 +235,14 @@ def _case(steps: int, tmp: Path):
 def _message_sizes(b: int = 0) -> tuple[int, int]:
     """Bytes of the structure's and the fluid's step messages (``b`` > 0: an
     ensemble of ``b`` cases, fields (b, N))."""
+    from components.fluid.piston import EnrichedPistonTheory
+
     rng = np.random.default_rng(0)
     lead = (b,) if b else ()
-    kin = {k: rng.standard_normal((*lead, N_NODES)) for k in ("w", "dwdx", "dwdt")}
+    # the structure sends the fields the fluid declares it reads: the RC-19
+    # case's enriched piston theory reads dwdx and dwdt only (not w)
+    reads = EnrichedPistonTheory.reads
+    kin = {k: rng.standard_normal((*lead, N_NODES)) for k in reads}
     out = len(wire.encode("0" * 32, "fields", "structure", 12345, 0.12345, fields=kin))
     p = {"p": rng.standard_normal((*lead, N_NODES))}
     back = len(wire.encode("0" * 32, "fields", "fluid", 12345, 0.12345, fields=p))

@@ -165,7 +165,8 @@ class LooseScheme(CouplingScheme):
         self.fluid = fluid
 
     def _advance(self, t: float, dt: float) -> Fields:
-        # the fluid reads w, dwdx, dwdt from the structure's outputs as they are
+        # the fluid takes the fields it reads from the structure's outputs as they
+        # are (all three kinematic fields are there; piston theory ignores w)
         p = self.fluid.step(t, dt, self.kinematics)["p"]
         return self.structure.step(t, dt, {"p": p})
 
