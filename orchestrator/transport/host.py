@@ -195,7 +195,7 @@ class StepPublisher:
         The same bytes as ``put(writer.write(step, t, fields))``. A message of
         at least :data:`SHM_MIN_BYTES` is written straight into a fresh
         shared-memory buffer (:meth:`~orchestrator.transport.wire.StepWriter.write_to`),
-        without the copy into the writer's own buffer; when none can be
+        not through the writer's own message buffer; when none can be
         allocated, and for smaller messages, it goes through ``writer.write``.
 
         Returns

@@ -459,8 +459,8 @@ class StepWriter:
     returns the writer's own buffer, valid until the next :meth:`write`: hand
     it to ``Publisher.put`` at once (zenoh copies a ``bytearray`` when it is
     put), or take ``bytes()`` of it. :meth:`write_to` writes the same bytes
-    into a buffer of the caller's (a zenoh shared-memory buffer), without the
-    writer's own in between. It decodes with :func:`decode` to the same envelope as
+    into a buffer of the caller's (a zenoh shared-memory buffer), not through
+    the writer's own message buffer. It decodes with :func:`decode` to the same envelope as
     ``encode(run_id, "fields", sender, step, t, fields)``; only the msgpack
     width of ``step`` (always int64) and the order of the fields (by name) may
     differ, both free in the protocol.
