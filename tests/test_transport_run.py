@@ -442,4 +442,5 @@ def test_non_finite_state_stops_the_run_at_the_in_process_step(tmp_path, rom_fil
     local, dist = errors
     assert (dist.step, dist.time, dist.component) == (local.step, local.time, local.component)
     assert dist.step is not None and 120 <= dist.step <= 122
-    assert not serve_children()
+    left = serve_children()
+    assert not left, [Path(f"/proc/{p}/cmdline").read_bytes() for p in left]
