@@ -338,27 +338,18 @@ class PistonTheory(FluidModel):
             and type(dwdt) is np.ndarray
             and dwdx.dtype is _F64
             and dwdt.dtype is _F64
-            and dwdx.shape == dwdt.shape == fast[0].shape
+            and dwdx.shape == dwdt.shape
         ):
             bx, bt, bp, call, args, _ = fast
-            bx[:] = dwdx
-            bt[:] = dwdt
-            bad = call(*args)
-            p = bp.copy()
-            self.verified = None if bad else p
-            return p
-        if (
-            fast is not None
-            and out is None
-            and type(dwdx) is np.ndarray
-            and type(dwdt) is np.ndarray
-            and dwdx.dtype is _F64
-            and dwdt.dtype is _F64
-            and dwdx.ndim == 2
-            and dwdx.shape == dwdt.shape
-            and dwdx.shape[1] == fast[0].shape[0]
-        ):
-            return self._pressure_batch(dwdx, dwdt)
+            if dwdx.shape == bx.shape:  # (N,): the bound buffers, one C pass
+                bx[:] = dwdx
+                bt[:] = dwdt
+                bad = call(*args)
+                p = bp.copy()
+                self.verified = None if bad else p
+                return p
+            if dwdx.ndim == 2 and dwdx.shape[1] == bx.shape[0]:  # (B, N): one C call
+                return self._pressure_batch(dwdx, dwdt)
         self.verified = None
         vn = self._piston_velocity(dwdx, dwdt)
         if self.order == 1:
