@@ -488,6 +488,7 @@ class Transport(_Section):
     poll_us: float = Field(
         1000.0,
         ge=0,
+        le=1e6,
         allow_inf_nan=False,
         description="how long a component polls for its next step message before it "
         "blocks, microseconds (0: block at once)",
@@ -495,7 +496,7 @@ class Transport(_Section):
     low_latency: bool | Literal["auto"] = Field(
         "auto",
         description="zenoh's low-latency transport: true, false, or 'auto' (on for a "
-        "single run with every component spawned on this host and messages under 60 kB)",
+        "single run with every component spawned on this host and messages under 45 kB)",
     )
 
     @field_validator("low_latency", mode="before")
@@ -571,6 +572,12 @@ class Case(_Section):
                 )
                 if p.where != "spawn"
             }
+            if self.components.structure.fmu is not None:
+                raise _KeyError(
+                    "transport.low_latency",
+                    "cannot carry an FMU structure: its state snapshots (checkpoints, "
+                    "resume) are larger than zenoh's low-latency limit; set it to false",
+                )
             if others:
                 raise _KeyError(
                     "transport.low_latency",

@@ -361,5 +361,48 @@ def test_an_ensemble_refuses_forced_low_latency(tmp_path) -> None:
     forced = parse_case(f"{SPAWN}[transport]\nlow_latency = true\n")
     with pytest.raises(SetupError) as info:
         check_ensemble([forced])
-    assert info.value.field == "transport.low_latency" and "ensemble" in info.value.message
+    assert info.value.field.endswith("transport.low_latency") and "ensemble" in info.value.message
     check_ensemble([parse_case(SPAWN)])  # auto: the ensemble runs without it
+
+
+def test_low_latency_auto_is_off_for_routers_extra_links_and_fmu_structures(tmp_path) -> None:
+    from orchestrator.transport.distributed import low_latency_for
+
+    (tmp_path / "panel.fmu").write_bytes(b"x")
+    for structure in (
+        'router = "tcp/127.0.0.1:7447"\n',
+        'connect = ["tcp/127.0.0.1:7460"]\n',
+        'fmu = "panel.fmu"\n',
+    ):
+        text = (
+            f'[components.structure]\nwhere = "spawn"\n{structure}'
+            '[components.fluid]\nwhere = "spawn"\n'
+        )
+        if "router" in structure:
+            text += 'router = "tcp/127.0.0.1:7447"\n'
+        case = parse_case(text, tmp_path)
+        assert not low_latency_for(case, 861), structure
+    # an FMU structure's state snapshots are too large for it: true is refused
+    with pytest.raises(SetupError) as info:
+        parse_case(
+            '[components.structure]\nwhere = "spawn"\nfmu = "panel.fmu"\n'
+            '[components.fluid]\nwhere = "spawn"\n[transport]\nlow_latency = true\n',
+            tmp_path,
+        )
+    assert info.value.field == "transport.low_latency" and "FMU" in info.value.message
+
+
+def test_any_ensemble_member_forcing_low_latency_is_refused() -> None:
+    from orchestrator.transport.ensemble import check_ensemble
+
+    ok = parse_case(SPAWN)
+    forced = parse_case(f"{SPAWN}[transport]\nlow_latency = true\n")
+    with pytest.raises(SetupError) as info:
+        check_ensemble([ok, forced])
+    assert info.value.field == "ensemble.cases[1].transport.low_latency"
+
+
+def test_poll_us_is_bounded() -> None:
+    with pytest.raises(SetupError) as info:
+        parse_case(f"{SPAWN}[transport]\npoll_us = 2e6\n")
+    assert info.value.field == "transport.poll_us"

@@ -849,12 +849,14 @@ def fluid_reads(fluid: Any, structure: Any) -> dict[str, tuple[int, ...]]:
 def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:
     """Whether a single (not ensemble) run of ``case`` uses zenoh's low-latency
     transport: ``[transport] low_latency``, with ``"auto"`` resolved to on when
-    every component is spawned (one host) and the messages fit.
+    every component is spawned on this host (no router, no extra ``connect``
+    endpoints, not an FMU structure, whose state snapshots are large) and
+    the messages fit.
 
-    The largest messages of a single run carry the three kinematic fields
-    (``n_nodes`` float64 each): the structure's step messages and its replies
-    to ``initialize`` and ``outputs``; record batches are kept under the limit
-    by the schedule.
+    The largest messages of such a run carry the three kinematic fields
+    (``n_nodes`` float64 each) and the modal state: the structure's step
+    messages and its replies to ``initialize`` and ``outputs``; record batches
+    are kept under the limit by the schedule.
 
     Raises
     ------
@@ -865,9 +867,12 @@ def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:
     wanted = case.transport.low_latency
     if wanted is False:
         return False
-    if wanted == "auto" and any(_placement(case, n).where != "spawn" for n in COMPONENTS):
-        return False
-    if n_nodes is not None and not _fits_low_latency(n_nodes):
+    if wanted == "auto":
+        for name in COMPONENTS:
+            p = _placement(case, name)
+            if p.where != "spawn" or p.router or p.connect or p.fmu:
+                return False
+    if n_nodes is not None and not _fits_low_latency(n_nodes, case.rom.n_modes):
         if wanted == "auto":
             return False
         raise SetupError(
@@ -878,9 +883,9 @@ def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:
     return True
 
 
-def _fits_low_latency(n_nodes: int) -> bool:
-    # three float64 fields of n_nodes and the envelope, generously
-    return 3 * 8 * n_nodes + 1024 <= LOW_LATENCY_MAX_BYTES
+def _fits_low_latency(n_nodes: int, n_modes: int) -> bool:
+    # the three kinematic fields, q and qdot, and the envelope, generously
+    return 8 * (3 * n_nodes + 2 * n_modes) + 2048 <= LOW_LATENCY_MAX_BYTES
 
 
 def assemble_distributed(case: Any, cluster: Cluster, *, rom: Any = None) -> Any:
@@ -900,7 +905,7 @@ def assemble_distributed(case: Any, cluster: Cluster, *, rom: Any = None) -> Any
     if rom is None:
         rom = make_rom(case)
     structure, fluid = cluster.handles["structure"], cluster.handles["fluid"]
-    if cluster.low_latency and not _fits_low_latency(rom.nodes.shape[0]):
+    if cluster.low_latency and not _fits_low_latency(rom.nodes.shape[0], rom.n_modes):
         raise SetupError(
             "transport.low_latency",
             f"{rom.nodes.shape[0]} surface nodes make messages over zenoh's low-latency "

@@ -184,9 +184,10 @@ def check_ensemble(cases: Sequence[Any]) -> None:
 
     if not cases:
         raise SetupError("ensemble", "needs at least one case")
-    if cases[0].transport.low_latency is True:
+    forced = [i for i, c in enumerate(cases) if c.transport.low_latency is True]
+    if forced:
         raise SetupError(
-            "transport.low_latency",
+            f"ensemble.cases[{forced[0]}].transport.low_latency",
             "cannot carry an ensemble: its messages (B cases each) go over zenoh's "
             "64 kB low-latency limit; set it to false for ensembles",
         )

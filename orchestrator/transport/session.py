@@ -46,10 +46,12 @@ and a distributed RC-19 step from 165-375 to 140-175 us. Read once, when the
 process opens its first session; spawned processes inherit it."""
 
 
-LOW_LATENCY_MAX_BYTES = 60_000
-"""Largest message, in bytes, a run with ``low_latency`` may send as bytes:
-zenoh's low-latency transport has no fragmentation, so a message over its
-64 kB batch (less the headers) is not delivered."""
+LOW_LATENCY_MAX_BYTES = 45_000
+"""Largest message, in bytes, a run with ``low_latency`` may send: zenoh's
+low-latency transport has no fragmentation, so a message over its batch is
+not delivered. Measured over TCP loopback with zenoh's shared memory off
+(eclipse-zenoh 1.10): 49 000 bytes arrived, 50 000 did not; this keeps a
+margin below that."""
 
 
 @dataclass(frozen=True)
