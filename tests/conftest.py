@@ -2,7 +2,8 @@
 
 ``rc19_rom`` and ``rc19_rom_calibrated`` are built once per test session
 (about a second each): the 15-mode RC-19 ROM, uncalibrated and with the
-section 5.4 calibration ``f1 = 260 Hz``. Treat them as read-only.
+section 5.4 calibration ``f1 = 260 Hz``; ``rom_file`` is the calibrated one as
+a ROM file. Treat them as read-only.
 """
 
 from __future__ import annotations
@@ -33,3 +34,13 @@ def rc19_rom_calibrated(rc19_rom):
     """The RC-19 ROM calibrated to f1 = 260 Hz (K1[0, 0] = (2 pi 260)^2)."""
     rom, _ = calibrate(rc19_rom, 260.0)
     return rom
+
+
+@pytest.fixture(scope="session")
+def rom_file(tmp_path_factory, rc19_rom_calibrated):
+    """``rc19_rom_calibrated`` saved as a ROM file (cases use ``rom.source = "file"``)."""
+    from components.structure.romfile import save_rom
+
+    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
+    save_rom(rc19_rom_calibrated, path)
+    return path

@@ -282,15 +282,6 @@ where = "spawn"
 """
 
 
-@pytest.fixture(scope="module")
-def rom_file(tmp_path_factory, rc19_rom_calibrated):
-    from components.structure.romfile import save_rom
-
-    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
-    save_rom(rc19_rom_calibrated, path)
-    return path
-
-
 def _case(tmp_path: Path, rom_file: Path, out: str, extra: str = ""):
     from orchestrator.case import parse_case
 

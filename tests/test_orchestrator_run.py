@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from components.errors import ConvergenceError, NonFiniteError, SetupError, SimulationError
-from components.structure.romfile import save_rom
 from orchestrator.case import parse_case
 from orchestrator.checkpoint import read_checkpoint
 from orchestrator.cli import EXIT_OK, EXIT_SIMULATION, main
@@ -35,13 +34,6 @@ SUMMARY_KEYS = {
     "wall_seconds",
     "simulated_seconds_per_wall_second",
 }
-
-
-@pytest.fixture(scope="module")
-def rom_file(tmp_path_factory, rc19_rom_calibrated):
-    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
-    save_rom(rc19_rom_calibrated, path)
-    return path
 
 
 def _case(tmp_path, rom_file, out="run", duration=0.003, extra=""):

@@ -135,15 +135,6 @@ where = "{where}"
     return path
 
 
-@pytest.fixture(scope="module")
-def rom_file(tmp_path_factory, rc19_rom_calibrated):
-    from components.structure.romfile import save_rom
-
-    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
-    save_rom(rc19_rom_calibrated, path)
-    return path
-
-
 @pytest.mark.timeout(120)
 def test_ensemble_command_varies_a_load_key_and_each_member_is_its_single_run(
     tmp_path, rom_file, capsys

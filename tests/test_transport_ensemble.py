@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 from components.errors import ComponentDiedError, ProtocolError, SetupError
-from components.structure.romfile import save_rom
 from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
 from orchestrator.run import run
@@ -38,13 +37,6 @@ LOADS = (
     "[load]\ndelta_T = 20.0\np_c = 50.0e3\n",
     "[load]\ndelta_T = 5.0\np_c = 30.0e3\n",
 )
-
-
-@pytest.fixture(scope="module")
-def rom_file(tmp_path_factory, rc19_rom_calibrated):
-    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
-    save_rom(rc19_rom_calibrated, path)
-    return path
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", placement=""):

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from components.errors import ComponentDiedError
-from components.structure.romfile import save_rom
 from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
 from orchestrator.run import run
@@ -26,13 +25,6 @@ from orchestrator.transport.session import open_session, peer_settings
 from tests.transport_procs import endpoint, serve_children, start_serve, stop
 
 STEPS = 300
-
-
-@pytest.fixture(scope="module")
-def rom_file(tmp_path_factory, rc19_rom_calibrated):
-    path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
-    save_rom(rc19_rom_calibrated, path)
-    return path
 
 
 def _case(
