@@ -18,7 +18,7 @@ from orchestrator.recorder import read_results
 from orchestrator.transport import keys, wire
 from orchestrator.transport.distributed import run_distributed
 from orchestrator.transport.session import SessionSettings, TlsSettings, open_session
-from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
+from tests.test_transport_run import _assert_same, _case, reference  # noqa: F401
 from tests.transport_procs import start_serve, stop
 
 trustme = pytest.importorskip("trustme")
@@ -63,8 +63,8 @@ def _wait_ready(log, timeout: float = 20.0) -> None:
 @pytest.mark.timeout(60)
 def test_access_control_keeps_an_intruder_with_a_valid_certificate_out(
     tmp_path,
-    rom_file,  # noqa: F811 - the fixture imported above
-    reference,  # noqa: F811
+    rom_file,
+    reference,  # noqa: F811 - the fixture imported above
     with_acl,
 ) -> None:
     from orchestrator.transport.session import free_tcp_port

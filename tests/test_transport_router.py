@@ -27,7 +27,6 @@ from tests.test_transport_run import (  # noqa: F401 - fixtures
     _case,
     _run_in_thread,
     reference,
-    rom_file,
 )
 from tests.transport_procs import ROOT, endpoint, stop
 
@@ -82,8 +81,8 @@ def test_router_only_components_cannot_reach_each_other_directly(tmp_path) -> No
 @pytest.mark.parametrize("protocol", ["tcp", "tls"])
 def test_run_through_the_router_equals_in_process(
     tmp_path,
-    rom_file,  # noqa: F811 - the fixture imported above
-    reference,  # noqa: F811
+    rom_file,
+    reference,  # noqa: F811 - the fixture imported above
     protocol,
 ) -> None:
     router = endpoint()
@@ -149,7 +148,7 @@ def _start_routed(
 )
 def test_dead_or_hung_component_or_router_stops_the_run(
     tmp_path,
-    rom_file,  # noqa: F811
+    rom_file,
     victim,
     sig,
 ) -> None:

@@ -20,7 +20,7 @@ from orchestrator.transport.session import (
     build_config,
     open_session,
 )
-from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
+from tests.test_transport_run import _assert_same, _case, reference  # noqa: F401
 from tests.transport_procs import endpoint, serve_children
 
 ACL = """{
@@ -104,8 +104,8 @@ def _certificates(d: Path) -> dict[str, Path]:
 @pytest.mark.timeout(120)
 def test_spawned_run_over_tls_with_access_control_equals_in_process(
     tmp_path,
-    rom_file,  # noqa: F811 - the fixture imported above
-    reference,  # noqa: F811
+    rom_file,
+    reference,  # noqa: F811 - the fixture imported above
 ) -> None:
     c = _certificates(tmp_path)
     (tmp_path / "acl.json5").write_text(ACL)

@@ -16,7 +16,7 @@ from orchestrator.recorder import read_results
 from orchestrator.transport.distributed import run_distributed
 from orchestrator.transport.session import SessionSettings, TlsSettings, open_session
 from tests.test_transport_config import documented
-from tests.test_transport_run import _assert_same, _case, reference, rom_file  # noqa: F401
+from tests.test_transport_run import _assert_same, _case, reference  # noqa: F401
 from tests.transport_procs import serve_children, start_serve, stop
 
 trustme = pytest.importorskip("trustme")
@@ -72,8 +72,8 @@ def _links(listener: SessionSettings, connector: SessionSettings, wait_s: float)
 @pytest.mark.timeout(60)
 def test_mutual_tls_run_on_ip_endpoints_equals_in_process(
     tmp_path,
-    rom_file,  # noqa: F811 - the fixture imported above
-    reference,  # noqa: F811
+    rom_file,
+    reference,  # noqa: F811 - the fixture imported above
 ) -> None:
     _pki(tmp_path / "pki", "member", trustme.CA(), "127.0.0.1", "localhost")
     # paths relative to the case file; verify_name_on_connect stays on (the IP SAN)
@@ -122,7 +122,7 @@ def test_host_name_is_verified_on_connect(tmp_path) -> None:
 @pytest.mark.timeout(40)
 def test_component_refused_by_mutual_tls_stops_the_run_within_its_timeout(
     tmp_path,
-    rom_file,  # noqa: F811
+    rom_file,
     capsys,
 ) -> None:
     ca = trustme.CA()
