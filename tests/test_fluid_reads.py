@@ -283,24 +283,9 @@ where = "spawn"
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, extra: str = ""):
-    from orchestrator.case import parse_case
+    from tests.transport_procs import rc19_file_case
 
-    text = f"""
-[case]
-name = "{out}"
-[rom]
-source = "file"
-path = "{rom_file}"
-calibration_f1 = 260.0
-[time]
-duration = {STEPS * 1e-5}
-[output]
-directory = "{tmp_path / out}"
-progress = false
-plots = false
-{extra}
-"""
-    return parse_case(text, tmp_path)
+    return rc19_file_case(tmp_path, rom_file, out, steps=STEPS, extra=extra)
 
 
 def _in_process_q(case) -> bytes:

@@ -18,12 +18,11 @@ import numpy as np
 import pytest
 
 from components.errors import ComponentDiedError, ProtocolError, SetupError
-from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
 from orchestrator.run import run
 from orchestrator.transport.ensemble import group_sizes, run_ensemble
 from orchestrator.transport.host import LEADER, Schedule
-from tests.transport_procs import serve_children
+from tests.transport_procs import rc19_file_case, serve_children
 
 STEPS = 300
 SPAWN = """
@@ -40,24 +39,14 @@ LOADS = (
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", placement=""):
-    text = f"""
-[case]
-name = "{out}"
-[rom]
-source = "file"
-path = "{rom_file}"
-calibration_f1 = 260.0
-[time]
-duration = {steps * 1e-5}
-[output]
-directory = "{tmp_path / out}"
-flush_every = 100
-progress = false
-plots = false
-{extra}
-{placement}
-"""
-    return parse_case(text, tmp_path)
+    return rc19_file_case(
+        tmp_path,
+        rom_file,
+        out,
+        steps=steps,
+        output="flush_every = 100",
+        extra=f"{extra}\n{placement}",
+    )
 
 
 @pytest.fixture(scope="module")

@@ -16,13 +16,12 @@ import numpy as np
 import pytest
 
 from components.errors import ComponentDiedError
-from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
 from orchestrator.run import run
 from orchestrator.transport import keys, wire
 from orchestrator.transport.distributed import run_distributed
 from orchestrator.transport.session import open_session, peer_settings
-from tests.transport_procs import endpoint, serve_children, start_serve, stop
+from tests.transport_procs import endpoint, rc19_file_case, serve_children, start_serve, stop
 
 STEPS = 300
 
@@ -36,25 +35,10 @@ def _case(
     placement: str = "",
     extra: str = "",
 ):
-    text = f"""
-[case]
-name = "{out}"
-[rom]
-source = "file"
-path = "{rom_file}"
-calibration_f1 = 260.0
-[time]
-duration = {steps * 1e-5}
-[output]
-directory = "{tmp_path / out}"
-flush_every = 100
-checkpoint_every = 100
-progress = false
-plots = false
-{extra}
-{placement}
-"""
-    return parse_case(text, tmp_path)
+    output = "flush_every = 100\ncheckpoint_every = 100"
+    return rc19_file_case(
+        tmp_path, rom_file, out, steps=steps, output=output, extra=f"{extra}\n{placement}"
+    )
 
 
 SPAWN = """

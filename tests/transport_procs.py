@@ -119,3 +119,30 @@ class Blowup:
                 return p
 
         return _Blowup(flow, **kw)
+
+
+def rc19_file_case(
+    tmp_path: Path, rom_file: Path, out: str, *, steps: int, output: str = "", extra: str = ""
+):
+    """The RC-19 case on the ROM file ``rom_file`` (conftest), ``steps`` steps of
+    10 us, writing to ``tmp_path / out``; ``output``: more ``[output]`` keys,
+    ``extra``: more sections (placement, fluid model, load)."""
+    from orchestrator.case import parse_case
+
+    text = f"""
+[case]
+name = "{out}"
+[rom]
+source = "file"
+path = "{rom_file}"
+calibration_f1 = 260.0
+[time]
+duration = {steps * 1e-5}
+[output]
+directory = "{tmp_path / out}"
+progress = false
+plots = false
+{output}
+{extra}
+"""
+    return parse_case(text, tmp_path)
