@@ -32,7 +32,8 @@ Sections (all optional except where noted; defaults are the RC-19 setup)::
                   connect, router ("tcp/<host>:<port>" | "tls/<host>:<port>"),
                   tls = {root_ca, certificate, private_key, mutual,
                   verify_name_on_connect}, access_control, timeout_s, lease_s
-    [transport]   run_id, poll_us (us), low_latency (true | false | "auto")
+    [transport]   run_id, poll_us (us), low_latency (true | false | "auto"),
+                  mailbox (true | false | "auto")
 """
 
 from __future__ import annotations
@@ -499,9 +500,16 @@ class Transport(_Section):
         "single run with every component spawned on this host and messages under 45 kB)",
     )
 
-    @field_validator("low_latency", mode="before")
+    mailbox: bool | Literal["auto"] = Field(
+        "auto",
+        description="step messages through same-host shared-memory mailboxes: true, false, "
+        "or 'auto' (on when every component is spawned on this host, for messages of "
+        "64 kB or more: ensembles)",
+    )
+
+    @field_validator("low_latency", "mailbox", mode="before")
     @classmethod
-    def _low_latency(cls, v: Any) -> Any:
+    def _tristate(cls, v: Any) -> Any:
         if v is True or v is False or v == "auto":
             return v
         raise ValueError(f"must be true, false or 'auto', got {v!r}")
@@ -563,6 +571,21 @@ class Case(_Section):
                 "in-process FMU structure): it redoes steps or evaluates the fluid inside "
                 "the structure's Newton loop; use 'loose'",
             )
+        if self.transport.mailbox is True:
+            away = {
+                n: p.where
+                for n, p in (
+                    ("structure", self.components.structure),
+                    ("fluid", self.components.fluid),
+                )
+                if p.where != "spawn" or p.router or p.connect
+            }
+            if away:
+                raise _KeyError(
+                    "transport.mailbox",
+                    f"needs every component where = 'spawn', without router or connect "
+                    f"(got {away}): the mailboxes are shared memory of this host",
+                )
         if self.transport.low_latency is True:
             others = {
                 n: p.where

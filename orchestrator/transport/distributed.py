@@ -53,8 +53,8 @@ from components.errors import (
     SimulationError,
 )
 from orchestrator.scheme import CouplingScheme
-from orchestrator.transport import codec, keys, wire
-from orchestrator.transport.host import FOLLOWER, LEADER, Schedule
+from orchestrator.transport import codec, keys, mailbox, wire
+from orchestrator.transport.host import FOLLOWER, LEADER, SHM_MIN_BYTES, Schedule
 from orchestrator.transport.launch import Spawned
 from orchestrator.transport.remote import Liveliness, RemoteComponent
 from orchestrator.transport.session import (
@@ -189,6 +189,12 @@ class Cluster:
         on only for ``[transport] low_latency = true``. :func:`run_distributed`
         passes :func:`low_latency_for` the case (``"auto"`` resolved); keep it
         off for an ensemble (its messages are too large).
+
+    Attributes
+    ----------
+    mailbox : bool
+        Step messages of :data:`~orchestrator.transport.host.SHM_MIN_BYTES` or
+        more go through same-host mailboxes (:func:`mailbox_for` the case).
     """
 
     def __init__(
@@ -206,6 +212,7 @@ class Cluster:
         )
         self.case = case
         self.run_id = run_id_of(case, run_id)
+        self.mailbox = mailbox_for(case)
         self.members = {
             n: _Member(n, _placement(case, n).where, _placement(case, n).timeout_s)
             for n in COMPONENTS
@@ -450,6 +457,13 @@ class Cluster:
         structure (leader) publishes step ``k0``. ``groups``: the sizes of the
         groups a pipelined ensemble is split into (see :class:`Schedule`)."""
         fluid, structure = self.handles["fluid"], self.handles["structure"]
+        # mailboxes where zenoh's per-message cost outweighs the message:
+        # ensembles' step messages (a single RC-19 run's are 14 kB)
+        parts = max(1, len(groups))
+        largest = max(
+            8 * sum(int(np.prod(v)) for v in shapes[n].values()) // parts for n in COMPONENTS
+        )
+        use_mailbox = self.mailbox and largest >= SHM_MIN_BYTES
         self._final_seen = False
         self._last_progress = time.monotonic()
         self._pending.clear()
@@ -463,6 +477,7 @@ class Cluster:
                 dict(shapes["fluid"]),
                 send=STRUCTURE_READS,
                 groups=tuple(groups),
+                mailbox=use_mailbox,
             ).to_wire()
         )
         extra = {}
@@ -481,6 +496,7 @@ class Cluster:
                 record=record,
                 send=tuple(shapes["fluid"]),  # what the fluid reads, nothing more
                 groups=tuple(groups),
+                mailbox=use_mailbox,
                 **extra,
             ).to_wire()
         )
@@ -692,6 +708,8 @@ class Cluster:
             self.session = None
         if self._case_file is not None:
             Path(self._case_file).unlink(missing_ok=True)
+        if self.mailbox:  # those of a killed process too
+            mailbox.remove_run(self.run_id)
         spawned = [m.spawned for m in self.members.values() if m.spawned is not None]
         if self._own_log_dir and all(p.exit_code() == 0 for p in spawned):
             shutil.rmtree(self.log_dir, ignore_errors=True)
@@ -880,6 +898,39 @@ def low_latency_for(case: Any, n_nodes: int | None = None) -> bool:
             f"the {n_nodes} surface nodes make messages over zenoh's low-latency limit of "
             f"{LOW_LATENCY_MAX_BYTES} bytes; set it to false",
         )
+    return True
+
+
+def mailbox_for(case: Any) -> bool:
+    """Whether the step messages of ``case``'s run may go through same-host
+    mailboxes (:mod:`orchestrator.transport.mailbox`): ``[transport] mailbox``,
+    with ``"auto"`` resolved to on when every component is spawned on this
+    host (no router, no extra ``connect`` endpoints) and the host has
+    ``/dev/shm`` and a C compiler. The orchestrator then uses them for step
+    messages of :data:`~orchestrator.transport.host.SHM_MIN_BYTES` or more.
+
+    Raises
+    ------
+    SetupError
+        ``mailbox = true`` on a host without them.
+    """
+    wanted = case.transport.mailbox
+    if wanted is False:
+        return False
+    for name in COMPONENTS:
+        p = _placement(case, name)
+        if p.where != "spawn" or p.router or p.connect:
+            if wanted is True:  # the case check refuses it first
+                raise SetupError("transport.mailbox", "needs every component where = 'spawn'")
+            return False
+    if not mailbox.available():
+        if wanted is True:
+            raise SetupError(
+                "transport.mailbox",
+                "this host has no /dev/shm or no C compiler for the mailboxes' "
+                "memory ordering; set it to false or 'auto'",
+            )
+        return False
     return True
 
 

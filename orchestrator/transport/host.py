@@ -39,7 +39,7 @@ from threadpoolctl import threadpool_limits
 
 from components.contract import Component, Fields
 from components.errors import ComponentDiedError, PanelCosimError, ProtocolError
-from orchestrator.transport import codec, keys, wire
+from orchestrator.transport import codec, keys, mailbox, wire
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +84,11 @@ class Schedule:
         fields in a message of its own (version 2, with ``group``), so one
         component steps a group while the other computes the previous one.
         Empty: the whole ensemble (or the single component) in one message.
+    mailbox : bool
+        Step messages go through same-host shared-memory mailboxes
+        (:mod:`orchestrator.transport.mailbox`), with zenoh doorbells, instead
+        of zenoh samples; the orchestrator sets it only for processes it
+        spawned on its own host.
     """
 
     k0: int
@@ -96,6 +101,7 @@ class Schedule:
     record_interval_s: float = 0.02
     send: tuple[str, ...] = ()
     groups: tuple[int, ...] = ()
+    mailbox: bool = False
 
     @classmethod
     def from_wire(cls, m: Mapping[str, Any]) -> Schedule:
@@ -111,6 +117,7 @@ class Schedule:
                 record_interval_s=float(m.get("record_interval_s", 0.02)),
                 send=tuple(str(x) for x in m.get("send", ())),
                 groups=tuple(int(x) for x in m.get("groups", ())),
+                mailbox=bool(m.get("mailbox", False)),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ProtocolError(f"malformed schedule {m!r}: {exc}") from None
@@ -132,6 +139,7 @@ class Schedule:
             "record_interval_s": self.record_interval_s,
             "send": list(self.send),
             "groups": list(self.groups),
+            "mailbox": self.mailbox,
         }
 
 
@@ -369,6 +377,12 @@ class ComponentHost:
         # the layout of the last step message, per group (None: no groups)
         self._writers: dict[int | None, wire.StepWriter] = {}
         self._step_now = 0  # the step the schedule is at, for its log lines
+        # same-host mailboxes (a schedule with ``mailbox``), per group (None: no groups)
+        self._use_mailbox = False
+        self._grouped = False
+        self._outboxes: dict[int | None, mailbox.MailboxWriter] = {}
+        self._inboxes: dict[int | None, mailbox.MailboxReader] = {}
+        self._poll_s = float(poll_s)
         self._in_key = keys.fields(run_id, upstream)
         self._data = StepSubscriber(session, self._in_key, poll_s=poll_s)
         self._pub = StepPublisher(session, keys.fields(run_id, name))
@@ -548,6 +562,9 @@ class ComponentHost:
             self._last_outputs = {k: np.asarray(v) for k, v in outputs.items()}
         while self._data.try_recv() is not None:
             pass
+        for box in self._inboxes.values():
+            while box.take() is not None:
+                pass
 
     def _wait_for(self, names: tuple[str, ...], timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -576,7 +593,7 @@ class ComponentHost:
         """
         while True:
             if payload is None:
-                payload = self._data.recv().payload.to_bytes()
+                payload = self._next_payload(group if self._grouped else None)
                 if fast is not None:
                     got = fast.read(payload, k)
                     if got is not None:
@@ -623,21 +640,108 @@ class ComponentHost:
                     f"schedule asks to send {exc.args[0]!r}, not an output"
                 ) from None
         writer = self._writers.get(group)
-        if writer is None or not self._pub.put_step(writer, k, k * dt, outputs):
+        if writer is None or not self._put_step(writer, k, k * dt, outputs, group):
             # first message, or other names/shapes/dtypes: (re)build the layout
             if all(type(a) is np.ndarray and a.dtype == np.float64 for a in outputs.values()):
                 shapes = {n: a.shape for n, a in outputs.items()}
                 writer = self._writers[group] = wire.StepWriter(
                     self.run_id, self.name, shapes, group
                 )
-                self._pub.put_step(writer, k, k * dt, outputs)
+                self._put_step(writer, k, k * dt, outputs, group)
             else:
                 self._pub.put(wire.encode_step(self.run_id, self.name, k, k * dt, outputs, group))
         if group is None:
             self._published = (k, ())
 
+    def _put_step(
+        self,
+        writer: wire.StepWriter,
+        k: int,
+        t: float,
+        outputs: Mapping[str, np.ndarray],
+        group: int | None,
+    ) -> bool:
+        """Send ``writer``'s message of step ``k``: on zenoh, or into this sender's
+        mailbox of ``group`` (ringing the doorbell if the receiver sleeps).
+        False, with nothing sent, when ``outputs`` do not fit ``writer``."""
+        if not self._use_mailbox:
+            return self._pub.put_step(writer, k, t, outputs)
+        box = self._outboxes.get(group)
+        if box is None or box.size != writer.size:
+            if box is not None:
+                box.close()
+            box = self._outboxes[group] = mailbox.MailboxWriter(
+                mailbox.mailbox_path(self.run_id, self.name, group), writer.size
+            )
+        ring = box.write(writer, k, t, outputs)
+        if ring is None:
+            return False
+        if ring:
+            body = {"group": -1 if group is None else group}
+            self._pub.put(wire.encode(self.run_id, "mailbox", self.name, k, t, body=body))
+        return True
+
+    def _next_payload(self, group: int | None) -> bytes:
+        """The next upstream message (of ``group``): from zenoh, or in a mailbox
+        schedule the next message in the upstream's mailbox, or whatever else
+        arrives on zenoh (a fault wake-up, a stray message: the caller judges
+        it); doorbells are consumed here."""
+        if not self._use_mailbox:
+            return self._data.recv().payload.to_bytes()
+        box = self._inboxes.get(group)
+        try_recv, now = self._data.try_recv, time.perf_counter
+        deadline = now() + self._poll_s
+        while True:
+            if box is None:
+                box = mailbox.MailboxReader.open(
+                    mailbox.mailbox_path(self.run_id, self.upstream, group)
+                )
+                if box is not None:
+                    self._inboxes[group] = box
+            if box is not None:
+                msg = box.take()
+                if msg is not None:
+                    return msg
+            sample = try_recv()
+            if sample is None and now() >= deadline:
+                # block until the doorbell (or a fault wake-up); unless a
+                # message came in while the flag was being set
+                if box is not None and box.sleep():
+                    box.wake()
+                    continue
+                try:
+                    sample = self._data.subscriber.recv()
+                finally:
+                    if box is not None:
+                        box.wake()
+                deadline = now() + self._poll_s
+            if sample is not None:
+                raw = sample.payload.to_bytes()
+                if not self._is_doorbell(raw):
+                    return raw
+                continue
+            _yield()
+
+    def _is_doorbell(self, raw: bytes) -> bool:
+        try:
+            env = wire.decode(raw, run_id=self.run_id, kinds=("mailbox",))
+        except ProtocolError:
+            return False
+        return env.sender == self.upstream
+
+    def _close_mailboxes(self) -> None:
+        for box in (*self._outboxes.values(), *self._inboxes.values()):
+            try:
+                box.close()
+            except Exception:  # already unmapped
+                pass
+        self._outboxes.clear()
+        self._inboxes.clear()
+
     def _run(self, s: Schedule) -> None:
         self._step_now = s.k0
+        self._use_mailbox = s.mailbox
+        self._grouped = bool(s.groups)
         batch = _RecordBatch(self, s) if s.role == LEADER and s.record else None
         # the loop makes no reference cycles; a collection pass in the middle of
         # a round trip would only add latency (gen-2 passes take milliseconds)
@@ -672,10 +776,11 @@ class ComponentHost:
             self._publish(s.k0, s.dt, self._last_outputs, s.send)
         fast = wire.StepReader(self.run_id, self.upstream, s.reads)
         read, recv = fast.read, self._data.recv
+        mail = self._next_payload if s.mailbox else None
         for k in range(s.k0, s.k0 + s.n_steps):
             self._step_now = k
             # the fast path inline: the expected message, checked by its bytes
-            payload = recv().payload.to_bytes()
+            payload = mail(None) if mail else recv().payload.to_bytes()
             inputs = read(payload, k)
             if inputs is None:
                 inputs = self._recv(k, s.reads, fast, payload)
@@ -730,12 +835,13 @@ class ComponentHost:
             self._published = (s.k0, s.groups)
         last: list[Fields] = [{} for _ in spans]
         recv = self._data.recv
+        mail = self._next_payload if s.mailbox else None
         try:
             for k in range(s.k0, s.k0 + s.n_steps):
                 self._step_now = k
                 out_k = k + 1 if leader else k
                 for g, part in enumerate(parts):
-                    payload = recv().payload.to_bytes()
+                    payload = mail(g) if mail else recv().payload.to_bytes()
                     inputs = readers[g].read(payload, k)
                     if inputs is None:
                         inputs = self._recv(k, reads[g], readers[g], payload, group=g)
@@ -754,7 +860,9 @@ class ComponentHost:
                 self._published = (s.k0 + s.n_steps, s.groups)
 
     def close(self) -> None:
-        """Undeclare everything (the session stays open)."""
+        """Undeclare everything (the session stays open) and remove this
+        component's mailboxes."""
+        self._close_mailboxes()
         for entity in (
             self._token,
             self._live_sub,

@@ -42,10 +42,12 @@ grouped message by its version."""
 VERSIONS = (SCHEMA_VERSION, GROUPED_VERSION)
 """The versions a receiver accepts."""
 
-KINDS = ("fields", "request", "reply", "report", "fault")
+KINDS = ("fields", "request", "reply", "report", "fault", "mailbox")
 """``fields``: a component's step outputs; ``request``/``reply``: control calls;
 ``report``: a component telling the orchestrator it rejected a message;
-``fault``: a session-local wake-up when a peer died (never sent remotely)."""
+``fault``: a session-local wake-up when a peer died (never sent remotely);
+``mailbox``: the doorbell of a same-host step mailbox (a new step message is
+in the sender's mailbox, see :mod:`orchestrator.transport.mailbox`)."""
 
 DTYPES = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8")}
 """The only array dtypes on the wire: little-endian float64 and int64."""
