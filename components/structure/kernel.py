@@ -762,10 +762,11 @@ class BatchStep:
     ``rs_step_batch`` (``csrc/rom_surface.c``) gathers the members' states
     (B, n), computes every member's load as its ``rs_load`` does, steps them
     with ``rk_step_batch`` (the same per-point code as ``rk_step``) and, only if
-    every point succeeded, writes the outputs of all members into one
-    (B, 3N + 2n) array and scatters the states back: bit for bit the members'
-    single fused steps, with the shared surface matrices read once per block
-    of members instead of once per member.
+    every point succeeded, writes the outputs of all members field by field
+    (each field one contiguous (B, ...) array, which goes on the wire as is)
+    and scatters the states back: bit for bit the members' single fused steps,
+    with the shared surface matrices read once per block of members instead of
+    once per member.
     """
 
     _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -777,7 +778,7 @@ class BatchStep:
         B, n = len(members), integs[0].n
         k = integs[0]._kernel
         self.kernel = k
-        self.B, self.N = B, members[0].N
+        self.B, self.N, self.n = B, members[0].N, n
         self.tau = np.zeros((B, integs[0].rom.n_thermal))
         self.F = np.zeros((B, n))
         self.state = np.zeros((3, B, n))
@@ -795,9 +796,9 @@ class BatchStep:
         self._Fpcs = ptrs(*(m._Fpc.ctypes.data for m in members))
         surface = members[0]._surface
         negT, _, phi, phix = surface._keep
-        self._out_size = surface.out.size
         lib = k.lib
         self._call = lib.rs_step_ec_batch if integs[0].scheme == "energy" else lib.rs_step_batch
+        self._out = (ctypes.c_void_p * 5)()
         self._head = (
             k.handle,
             ctypes.byref(self.opts),
@@ -823,6 +824,7 @@ class BatchStep:
             _vp(negT),
             _vp(phi),
             _vp(phix),
+            self._out,
         )
 
     @classmethod
@@ -848,7 +850,7 @@ class BatchStep:
 
     def step(self, t: float, dt: float, inputs: Any) -> dict[str, np.ndarray]:
         members, integs = self.members, self.integs
-        B, N = self.B, self.N
+        B, N, n = self.B, self.N, self.n
         p = inputs["p"]
         if (
             type(p) is not np.ndarray
@@ -884,33 +886,37 @@ class BatchStep:
             if integ.dt != dt:
                 integ.set_dt(dt)
         self.opts.dt = integs[0]._opts.dt
-        # a fresh outputs array per step: results a caller keeps are never
-        # overwritten (reusing one by reference count gained no measurable time)
-        out = np.empty((B, self._out_size))
-        st = self._call(*self._head, p.ctypes.data, *self._tail, out.ctypes.data)
+        # fresh outputs per step, one array per field: results a caller keeps
+        # are never overwritten, and each field is contiguous (it goes on the
+        # wire as is)
+        buf = np.empty(3 * B * N + 2 * B * n)
+        BN, Bn = B * N, B * n
+        out = [buf[i * BN : (i + 1) * BN].reshape(B, N) for i in range(3)]
+        out += [buf[3 * BN + i * Bn : 3 * BN + (i + 1) * Bn].reshape(B, n) for i in range(2)]
+        base = buf.ctypes.data
+        for i, off in enumerate((0, BN, 2 * BN, 3 * BN, 3 * BN + Bn)):
+            self._out[i] = base + 8 * off
+        st = self._call(*self._head, p.ctypes.data, *self._tail)
         if st:
-            b = self.failed.value
-            m, integ = members[b], integs[b]
-            if st == RK_ERR_NONFINITE and not np.all(np.isfinite(p[b])):
-                text = f"input 'p' is NaN or infinite at {int(np.sum(~np.isfinite(p[b])))} node(s)"
-            else:
-                text = self.kernel.msg.value.decode(errors="replace")
-            kw = dict(step=integ.n_steps, time=float(t), component=m.name)
-            if st in (RK_ERR_CONVERGENCE, RK_ERR_SINGULAR):
-                raise ConvergenceError(text, residual=float("nan"), **kw)
-            if st == RK_ERR_NONFINITE:
-                raise NonFiniteError(text, **kw)
-            raise SimulationError(f"ROM kernel error {st}: {text}", **kw)
+            self._raise(st, p, t)
         t1 = float(t) + integs[0].dt
         for integ, its in zip(integs, self.iterations.tolist(), strict=True):
             integ.last_iterations = its
             integ.t = t1
             integ.n_steps += 1
-        sw, sx, st_, sq, sv = members[0]._slices
-        return {
-            "w": out[:, sw],
-            "dwdx": out[:, sx],
-            "dwdt": out[:, st_],
-            "q": out[:, sq],
-            "qdot": out[:, sv],
-        }
+        return {"w": out[0], "dwdx": out[1], "dwdt": out[2], "q": out[3], "qdot": out[4]}
+
+    def _raise(self, st: int, p: np.ndarray, t: float) -> None:
+        """The error of the first failed member (no member has advanced)."""
+        b = self.failed.value
+        m, integ = self.members[b], self.integs[b]
+        if st == RK_ERR_NONFINITE and not np.all(np.isfinite(p[b])):
+            text = f"input 'p' is NaN or infinite at {int(np.sum(~np.isfinite(p[b])))} node(s)"
+        else:
+            text = self.kernel.msg.value.decode(errors="replace")
+        kw = dict(step=integ.n_steps, time=float(t), component=m.name)
+        if st in (RK_ERR_CONVERGENCE, RK_ERR_SINGULAR):
+            raise ConvergenceError(text, residual=float("nan"), **kw)
+        if st == RK_ERR_NONFINITE:
+            raise NonFiniteError(text, **kw)
+        raise SimulationError(f"ROM kernel error {st}: {text}", **kw)

@@ -390,6 +390,20 @@ def encode_step(
 _STEP, _TIME = struct.Struct(">q"), struct.Struct(">d")  # big-endian int64, float64
 
 
+def _str(text: str, extra: int) -> bytes:
+    """msgpack of the short string ``text``, its header ``extra`` (0, 1, 2 or 4)
+    bytes longer than the shortest (fixstr, str8, str16, str32)."""
+    data = text.encode()
+    n = len(data)
+    head = {
+        0: bytes([0xA0 | n]),
+        1: b"\xd9" + n.to_bytes(1, "big"),
+        2: b"\xda" + n.to_bytes(2, "big"),
+        4: b"\xdb" + n.to_bytes(4, "big"),
+    }[extra]
+    return head + data
+
+
 class _Layout:
     """The byte layout of a fixed-width ``fields`` message (see :class:`StepWriter`).
 
@@ -437,9 +451,15 @@ class _Layout:
         for name in sorted(shapes):
             shape = tuple(int(x) for x in shapes[name])
             count = int(np.prod(shape, dtype=np.int64))
-            out += p.pack(name) + p.pack_map_header(3) + p.pack("dtype") + p.pack("<f8")
-            out += p.pack("shape") + p.pack(list(shape)) + p.pack("data")
-            out += p.pack(bytes(count * 8))  # bin header, then zero data
+            head = p.pack(name) + p.pack_map_header(3)
+            rest = p.pack(list(shape)) + p.pack("data") + p.pack(bytes(count * 8))[: -count * 8]
+            # the data 8-byte aligned in the message (so in a receiver's buffer,
+            # which starts aligned): 0-7 bytes of padding as wider msgpack
+            # string headers of "dtype", "<f8" and "shape" (str8/16/32 for
+            # +1/+2/+4 bytes; any msgpack reader takes them)
+            pad = -(len(out) + len(head) + 6 + 4 + 6 + len(rest)) % 8
+            out += head + _str("dtype", pad & 1) + _str("<f8", pad & 2) + _str("shape", pad & 4)
+            out += rest + bytes(count * 8)
             self.arrays.append((name, len(out) - count * 8, count, shape))
         out += p.pack("body") + p.pack(None)
         self.template = bytes(out)

@@ -223,11 +223,12 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
                              double *q, double *v, double *a, double *work, int *status,
                              int *iterations, int *failed_point, char *msg, size_t msg_len, int n,
                              int N, const double *negT, const double *phi, const double *phix,
-                             double *out)
+                             double *const *out)
 {
     if (model == NULL || state == NULL || Fpc_of == NULL || p == NULL || F == NULL ||
         q == NULL || v == NULL || a == NULL || negT == NULL || phi == NULL || phix == NULL ||
-        out == NULL || B < 0 || n != rk_model_n(model) || N <= 0 ||
+        out == NULL || out[0] == NULL || out[1] == NULL || out[2] == NULL || out[3] == NULL ||
+        out[4] == NULL || B < 0 || n != rk_model_n(model) || N <= 0 ||
         (rk_model_n_thermal(model) > 0 && (tau_of == NULL || tau == NULL))) {
         if (msg != NULL && msg_len > 0) {
             const char text[] = "rs_step_batch: NULL argument, B < 0 or n, N do not fit the model";
@@ -238,7 +239,7 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
         return RK_ERR_ARG;
     }
     const int nT = rk_model_n_thermal(model);
-    const size_t sn = (size_t)n, sN = (size_t)N, row = 3 * sN + 2 * sn;
+    const size_t sn = (size_t)n, sN = (size_t)N;
     for (int b = 0; b < B; ++b) {
         if (nT > 0) memcpy(tau + (size_t)b * nT, tau_of[b], (size_t)nT * sizeof(double));
         memcpy(q + b * sn, state[b], sn * sizeof(double));
@@ -268,20 +269,20 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
                 : rk_step_batch(model, opt, B, tau, F, NULL, NULL, q, v, a, work, status,
                                 iterations, failed_point, msg, msg_len);
     if (st != RK_OK) return st; /* the members' states are untouched */
+    double *ow = out[0], *ox = out[1], *ot = out[2];
     for (int i0 = 0; i0 < N; i0 += RS_NODE_BLOCK) {
         const int i1 = i0 + RS_NODE_BLOCK < N ? i0 + RS_NODE_BLOCK : N;
         for (int b = 0; b < B; ++b) {
-            double *o = out + b * row;
+            const size_t o = b * sN;
             if (B >= RS_WIDE_MIN)
-                rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
+                rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, ow + o, ox + o, ot + o);
             else
-                rs_nodes(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, o, o + sN, o + 2 * sN);
+                rs_nodes(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, ow + o, ox + o, ot + o);
         }
     }
+    memcpy(out[3], q, (size_t)B * sn * sizeof(double));
+    memcpy(out[4], v, (size_t)B * sn * sizeof(double));
     for (int b = 0; b < B; ++b) {
-        double *o = out + b * row + 3 * sN;
-        memcpy(o, q + b * sn, sn * sizeof(double));
-        memcpy(o + sn, v + b * sn, sn * sizeof(double));
         memcpy(state[b], q + b * sn, sn * sizeof(double));
         memcpy(state[b] + sn, v + b * sn, sn * sizeof(double));
         memcpy(state[b] + 2 * sn, a + b * sn, sn * sizeof(double));
@@ -295,16 +296,18 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
  * thermal coordinates [nT], Fpc_of[b] to its cavity load [n]; p is [B][N].
  * tau [B][nT], F, q, v, a [B][n] are scratch (the batch as rk_step_batch
  * takes it), work has rk_work_size_batch(model, B) doubles.  The loads, the
- * step and the outputs out [B][3N + 2n] are bit for bit each member's rs_step.
- * All or nothing: if any member fails, no state[b] is written (status,
- * iterations, *failed_point and msg as from rk_step_batch).
+ * step and the outputs are bit for bit each member's rs_step; the outputs go
+ * field by field: out[0], out[1], out[2] point to w, dw/dx, dw/dt [B][N],
+ * out[3], out[4] to q, v [B][n] (each field contiguous: it goes on the wire
+ * as is).  All or nothing: if any member fails, no state[b] is written
+ * (status, iterations, *failed_point and msg as from rk_step_batch).
  */
 int rs_step_batch(const rk_model *model, const rk_options *opt, int B, double *const *state,
                   const double *const *tau_of, const double *const *Fpc_of, const double *p,
                   double *tau, double *F, double *q, double *v, double *a, double *work,
                   int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
                   int n, int N, const double *negT, const double *phi, const double *phix,
-                  double *out)
+                  double *const *out)
 {
     return rs_step_batch_any(model, opt, 0, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
                              status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
@@ -317,7 +320,7 @@ int rs_step_ec_batch(const rk_model *model, const rk_options *opt, int B, double
                      double *tau, double *F, double *q, double *v, double *a, double *work,
                      int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
                      int n, int N, const double *negT, const double *phi, const double *phix,
-                     double *out)
+                     double *const *out)
 {
     return rs_step_batch_any(model, opt, 1, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
                              status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
