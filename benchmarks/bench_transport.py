@@ -40,7 +40,12 @@ All figures come from one run on this machine, loopback only:
   groups in flight at once (``run_ensemble(groups=G)``): G = 1, 2, 4 blocks
   are interleaved ``--repeat`` times on three clusters (each block is one
   schedule, so the idle clusters stand still); the ratio against G = 1 is the
-  median over the rounds. ``--ensembles-only`` runs just these lines.
+  median over the rounds. These run with the default ``[transport] mailbox =
+  "auto"``: the step messages (64 kB and more) go through same-host
+  shared-memory mailboxes (:mod:`orchestrator.transport.mailbox`); a fourth
+  cluster, G = 2 with ``mailbox = false`` (the step messages as zenoh
+  samples), is interleaved with them for the ratio. ``--ensembles-only`` runs
+  just these lines.
 * ``cpu``: CPU time per round trip / step of each process (all its threads,
   zenoh's included), over the same interleaved blocks (a polling process
   counts its polling).
@@ -582,33 +587,46 @@ def _ensembles(factory: str | None, tmp: Path, repeat: int) -> None:
 
 
 def _pipelined(factory: str | None, tmp: Path, b: int, n: int, repeat: int) -> float:
-    """Prints the B = ``b`` ensemble split into G = 1, 2, 4 groups in flight,
-    blocks of ``n`` steps interleaved ``repeat`` times; returns G = 1's best."""
-    counts = (1, 2, 4)
+    """Prints the B = ``b`` ensemble split into G = 1, 2, 4 groups in flight
+    (step messages in same-host mailboxes, the default), and G = 2 with the
+    step messages as zenoh samples (``[transport] mailbox = false``), blocks
+    of ``n`` steps interleaved ``repeat`` times; returns G = 1's best."""
     bcase = _case(n * (repeat + 2) + 400, tmp)
-    clusters: dict[int, Distributed] = {}
-    per: dict[int, list[float]] = {g: [] for g in counts}
+    zcase = bcase.with_overrides(transport={"mailbox": False})
+    variants = {  # label: (groups, case)
+        "G = 1": (1, bcase),
+        "G = 2": (2, bcase),
+        "G = 4": (4, bcase),
+        "G = 2, zenoh samples": (2, zcase),
+    }
+    clusters: dict[str, Distributed] = {}
+    per: dict[str, list[float]] = {k: [] for k in variants}
     try:
-        for g in counts:
+        for k, (g, c) in variants.items():
             # a block of n steps is one schedule: the other clusters stand still
-            clusters[g] = Distributed(bcase, factory, ensemble=b, segment=n, groups=g)
-            clusters[g].block(n)  # warm-up
+            clusters[k] = Distributed(c, factory, ensemble=b, segment=n, groups=g)
+            clusters[k].block(n)  # warm-up
         for _ in range(repeat):
-            for g in counts:
-                per[g].append(clusters[g].block(n))
+            for k in variants:
+                per[k].append(clusters[k].block(n))
     finally:
         for c in clusters.values():
             c.close()
-    for g in counts:
-        ratios = sorted(x / y for x, y in zip(per[g], per[1], strict=True))
-        best, med = min(per[g]), float(np.median(per[g]))
-        note = "   (target <= 15)" if g == counts[-1] else ""
+    for k in variants:
+        ratios = sorted(x / y for x, y in zip(per[k], per["G = 1"], strict=True))
+        best, med = min(per[k]), float(np.median(per[k]))
+        note = "   (target <= 15)" if k == "G = 2" else ""
         print(
-            f"ensemble B = {b:2d}, G = {g}          {best * 1e6 / b:8.1f} us/case-step  "
+            f"ensemble B = {b:2d}, {k:21s}{best * 1e6 / b:6.1f} us/case-step  "
             f"(best; median {med * 1e6 / b:.1f}; {best * 1e6:.0f} us/exchange; "
-            f"G/G=1 median {float(np.median(ratios)):.2f} over {len(ratios)} rounds){note}"
+            f"/ G = 1 median {float(np.median(ratios)):.2f} over {len(ratios)} rounds){note}"
         )
-    return min(per[1])
+    zr = sorted(x / y for x, y in zip(per["G = 2, zenoh samples"], per["G = 2"], strict=True))
+    print(
+        f"  G = 2: zenoh samples / mailboxes {float(np.median(zr)):.2f} "
+        f"(median over the rounds; best round {zr[0]:.2f})"
+    )
+    return min(per["G = 1"])
 
 
 if __name__ == "__main__":

@@ -502,9 +502,9 @@ class Transport(_Section):
 
     mailbox: bool | Literal["auto"] = Field(
         "auto",
-        description="step messages through same-host shared-memory mailboxes: true, false, "
-        "or 'auto' (on when every component is spawned on this host, for messages of "
-        "64 kB or more: ensembles)",
+        description="step messages through same-host shared-memory mailboxes: true (every "
+        "step message), false, or 'auto' (when every component is spawned on this host, "
+        "the step messages of 64 kB or more: ensembles)",
     )
 
     @field_validator("low_latency", "mailbox", mode="before")

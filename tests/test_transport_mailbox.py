@@ -155,6 +155,7 @@ def _fake(path: Path, magic: int, size_field: int, body: int) -> Path:
         + size_field.to_bytes(8, "little")
         + bytes(mailbox.HEADER_BYTES - 32 + body)
     )
+    os.chmod(path, 0o600)  # as a sender makes it (a reader refuses any other mode)
     return path
 
 
@@ -167,8 +168,50 @@ def test_a_file_that_is_not_a_mailbox_is_refused(tmp_path) -> None:
         MailboxReader.open(_fake(tmp_path / "size", mailbox.MAGIC, 50, 100))
     short = tmp_path / "short"
     short.write_bytes(bytes(10))
+    os.chmod(short, 0o600)
     with pytest.raises(ProtocolError, match="shorter than its header"):
         MailboxReader.open(short)
+
+
+def test_a_planted_file_or_link_is_refused(run_id, tmp_path) -> None:
+    """A reader takes only a regular file of this user with mode 0600: not one
+    another user (or a stray process) made readable to others, nor a link."""
+    loose = _fake(tmp_path / "loose", mailbox.MAGIC, 100, 100)
+    os.chmod(loose, 0o666)  # on top of _fake's 0600
+    with pytest.raises(ProtocolError, match="refused .*mode 0666"):
+        MailboxReader.open(loose)
+    good = _fake(tmp_path / "good", mailbox.MAGIC, 100, 100)
+    MailboxReader.open(good).close()
+    link = tmp_path / "link"
+    link.symlink_to(good)
+    with pytest.raises(ProtocolError, match="cannot open"):
+        MailboxReader.open(link)
+
+
+def test_a_reader_sees_a_mailbox_made_again_at_its_path(run_id) -> None:
+    """When the sender's messages change size it closes its mailbox and makes
+    a new one at the same path: the old reader says so (``replaced``), and a
+    reader opened again takes the new messages."""
+    path = mailbox_path(run_id, "structure", 0)
+    small = wire.StepWriter(run_id, "structure", {"dwdx": (5, 40)}, group=0)
+    large = wire.StepWriter(run_id, "structure", {"dwdx": (6, 40)}, group=0)
+    w = MailboxWriter(path, small.size)
+    r = MailboxReader.open(path)
+    try:
+        assert w.write(small, 1, 0.0, {"dwdx": np.ones((5, 40))}) is True
+        assert r.take() is not None and not r.replaced()
+        w.close()
+        assert r.replaced()  # removed
+        w = MailboxWriter(path, large.size)
+        assert w.write(large, 2, 0.0, {"dwdx": np.full((6, 40), 2.0)}) is True
+        assert r.replaced() and r.take() is None  # the old mapping sees nothing new
+        r.close()
+        r = MailboxReader.open(path)
+        got = wire.StepReader(run_id, "structure", {"dwdx": (6, 40)}, group=0).read(r.take(), 2)
+        assert np.array_equal(got["dwdx"], np.full((6, 40), 2.0)) and not r.replaced()
+    finally:
+        r.close()
+        w.close()
 
 
 def test_a_reader_takes_nothing_while_the_sequence_number_is_odd(run_id) -> None:
@@ -252,10 +295,6 @@ def test_files_are_private_and_removed_per_run(run_id) -> None:
             w.close()  # the file may be gone already
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="remove_run globs 'panel-cosim-<run_id>-*', which also matches run '<run_id>-2'",
-)
 def test_removing_a_run_leaves_a_run_whose_id_extends_it(run_id) -> None:
     w = MailboxWriter(mailbox_path(f"{run_id}-2", "fluid"), 100)
     try:
@@ -370,6 +409,7 @@ class _Handle:
         ("", 8, (4, 4), False),  # 55 kB groups
         ("", 10, (5, 5), True),  # 69 kB groups
         ("mailbox = true", 5, (), True),
+        ("mailbox = true", 1, (), True),  # true: every step message, small ones too
         ("mailbox = false", 64, (), False),
     ],
 )
@@ -388,7 +428,7 @@ def test_only_ensembles_step_messages_go_through_mailboxes(
             "structure": {"p": (*b, N)},
         }
         big = 8 * 2 * N * size // max(1, len(groups)) >= SHM_MIN_BYTES
-        assert expected == (big and transport != "mailbox = false")
+        assert expected == (transport == "mailbox = true" or (big and transport == ""))
         cluster.start_schedule(0, 10, 1e-5, shapes, groups=groups)
         for h in handles.values():
             (s,) = h.schedules
@@ -578,3 +618,55 @@ def test_killed_fluid_stops_a_mailbox_ensemble_naming_it(tmp_path, rom_file, run
         for pid in serve_children():
             os.kill(pid, signal.SIGKILL)
         thread.join(10)
+
+
+@pytest.mark.timeout(120)
+def test_a_regrouped_ensemble_reopens_the_mailboxes_made_again(tmp_path, rom_file, run_id):
+    """Re-grouping an ensemble between schedules changes the size of the group
+    messages: each sender makes a new mailbox at the same path, and each
+    receiver, which had mapped the old one, opens the new one (it used to wait
+    on the removed file until the stall timeout). The run goes on and equals
+    the same schedules with zenoh samples bit for bit."""
+    from orchestrator.assembly import fluid_setup, make_rom, structure_setup
+    from orchestrator.transport.distributed import Cluster, StreamingLooseScheme
+
+    def schedules(setting: str) -> dict[str, np.ndarray]:
+        cases = [
+            _case(
+                tmp_path,
+                rom_file,
+                f"{setting}{b}",
+                steps=40,
+                extra=LOADS[b % 3],
+                transport=f"mailbox = {setting}",
+            )
+            for b in range(10)
+        ]
+        rom = make_rom(cases[0])
+        with Cluster(cases[0], run_id=f"{run_id}{setting}") as cluster:
+            s, f = cluster.handles["structure"], cluster.handles["fluid"]
+            s.ensemble(10)
+            f.ensemble(10)
+            static = f.initialize({"members": [fluid_setup(c, rom.nodes) for c in cases]})
+            one = [{k: v[b] for k, v in static.items()} for b in range(10)]
+            kin0 = s.initialize(
+                {"members": [structure_setup(c, one[b], rom.n_modes) for b, c in enumerate(cases)]}
+            )
+            dt = cases[0].time.dt
+            first = StreamingLooseScheme(cluster, kin0, 10, 0, groups=(5, 5))
+            for k in range(10):
+                first.advance(k, k * dt, dt)
+            # what a restore does: the states back, leftovers drained
+            s.set_state(s.get_state(), s.outputs())
+            f.set_state(f.get_state())
+            second = StreamingLooseScheme(cluster, kin0, 20, 0, groups=(6, 4))
+            t0 = time.monotonic()
+            for k in range(10, 20):
+                out = second.advance(k, k * dt, dt)
+            assert time.monotonic() - t0 < 10.0
+            return {n: np.array(v) for n, v in out.items()}
+
+    with_boxes, without = schedules("true"), schedules("false")
+    assert set(with_boxes) == set(without)
+    for n in without:
+        assert np.array_equal(with_boxes[n], without[n]), n

@@ -193,8 +193,10 @@ class Cluster:
     Attributes
     ----------
     mailbox : bool
-        Step messages of :data:`~orchestrator.transport.host.SHM_MIN_BYTES` or
-        more go through same-host mailboxes (:func:`mailbox_for` the case).
+        Step messages go through same-host mailboxes (:func:`mailbox_for` the
+        case): with ``mailbox = "auto"`` those of
+        :data:`~orchestrator.transport.host.SHM_MIN_BYTES` or more
+        (ensembles), with ``true`` every one.
     """
 
     def __init__(
@@ -213,6 +215,7 @@ class Cluster:
         self.case = case
         self.run_id = run_id_of(case, run_id)
         self.mailbox = mailbox_for(case)
+        self._mailbox_all = case.transport.mailbox is True
         self.members = {
             n: _Member(n, _placement(case, n).where, _placement(case, n).timeout_s)
             for n in COMPONENTS
@@ -457,13 +460,14 @@ class Cluster:
         structure (leader) publishes step ``k0``. ``groups``: the sizes of the
         groups a pipelined ensemble is split into (see :class:`Schedule`)."""
         fluid, structure = self.handles["fluid"], self.handles["structure"]
-        # mailboxes where zenoh's per-message cost outweighs the message:
-        # ensembles' step messages (a single RC-19 run's are 14 kB)
+        # "auto": mailboxes where zenoh's per-message cost outweighs the
+        # message, ensembles' step messages (a single RC-19 run's are 14 kB);
+        # true: every step message
         parts = max(1, len(groups))
         largest = max(
             8 * sum(int(np.prod(v)) for v in shapes[n].values()) // parts for n in COMPONENTS
         )
-        use_mailbox = self.mailbox and largest >= SHM_MIN_BYTES
+        use_mailbox = self.mailbox and (self._mailbox_all or largest >= SHM_MIN_BYTES)
         self._final_seen = False
         self._last_progress = time.monotonic()
         self._pending.clear()
@@ -709,7 +713,7 @@ class Cluster:
         if self._case_file is not None:
             Path(self._case_file).unlink(missing_ok=True)
         if self.mailbox:  # those of a killed process too
-            mailbox.remove_run(self.run_id)
+            mailbox.remove_run(self.run_id, COMPONENTS)
         spawned = [m.spawned for m in self.members.values() if m.spawned is not None]
         if self._own_log_dir and all(p.exit_code() == 0 for p in spawned):
             shutil.rmtree(self.log_dir, ignore_errors=True)

@@ -704,6 +704,11 @@ class ComponentHost:
                     return msg
             sample = try_recv()
             if sample is None and now() >= deadline:
+                if box is not None and box.replaced():  # the sender made a new one
+                    box.close()
+                    del self._inboxes[group]
+                    box = None
+                    continue
                 # block until the doorbell (or a fault wake-up); unless a
                 # message came in while the flag was being set
                 if box is not None and box.sleep():

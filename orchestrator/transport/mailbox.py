@@ -37,6 +37,8 @@ import ctypes
 import logging
 import mmap
 import os
+import re
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -97,7 +99,7 @@ def mailbox_path(run_id: str, sender: str, group: int | None = None) -> Path:
     """The mailbox file of ``sender``'s step messages (of ``group``) in run ``run_id``.
 
     Both names are checked by the callers (:mod:`orchestrator.transport.keys`):
-    letters, digits, ``_`` and ``-`` only.
+    letters, digits, ``_``, ``-`` and ``.`` only.
     """
     d = directory()
     if d is None:
@@ -106,13 +108,19 @@ def mailbox_path(run_id: str, sender: str, group: int | None = None) -> Path:
     return d / f"panel-cosim-{run_id}-{sender}{tail}"
 
 
-def remove_run(run_id: str) -> int:
-    """Unlink every mailbox file of run ``run_id``; returns how many there were."""
+def remove_run(run_id: str, senders: tuple[str, ...] = ("structure", "fluid")) -> int:
+    """Unlink every mailbox file of ``senders`` in run ``run_id`` (and their
+    half-made temporary files); returns how many there were. Only this run's:
+    not those of a run whose id extends this one (``<run_id>-2``)."""
     d = directory()
     if d is None:
         return 0
+    names = "|".join(re.escape(x) for x in senders)
+    mine = re.compile(rf"panel-cosim-{re.escape(run_id)}-(?:{names})(?:-g\d+)?(?:\..+)?")
     count = 0
     for p in d.glob(f"panel-cosim-{run_id}-*"):
+        if not mine.fullmatch(p.name):
+            continue
         try:
             p.unlink()
             count += 1
@@ -174,7 +182,12 @@ class MailboxWriter:
         os.close(fd)
         self._map.mm[_SIZE : _SIZE + 8] = self.size.to_bytes(8, "little")
         self._map.mm[0:8] = MAGIC.to_bytes(8, "little")
-        os.replace(tmp, self.path)
+        try:
+            os.replace(tmp, self.path)
+        except OSError as exc:  # e.g. another user's file there (sticky /dev/shm)
+            self._map.close()
+            os.unlink(tmp)
+            raise ProtocolError(f"cannot create the mailbox {self.path}: {exc}") from None
         self._fresh = True
 
     def write(self, writer: Any, step: int, t: float, fields: Any) -> bool | None:
@@ -220,6 +233,15 @@ class MailboxReader:
         self._lib = lib
         self.path = path
         st = os.fstat(fd)
+        # only a file this user made for this user alone (the sender's): a
+        # planted one (another owner, other permissions) never feeds a run
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise ProtocolError(
+                f"mailbox {path}: refused (owner uid {st.st_uid}, mode "
+                f"{stat.S_IMODE(st.st_mode):04o}; a mailbox is a regular file of this "
+                "user with mode 0600)"
+            )
+        self._id = (st.st_dev, st.st_ino)
         if st.st_size < HEADER_BYTES:
             raise ProtocolError(f"mailbox {path}: {st.st_size} bytes, shorter than its header")
         self._map = _Mapped(fd, st.st_size - HEADER_BYTES)
@@ -235,10 +257,12 @@ class MailboxReader:
     @classmethod
     def open(cls, path: Path) -> MailboxReader | None:
         """The mailbox at ``path``, or None if it does not exist (yet)."""
-        try:
-            fd = os.open(path, os.O_RDWR)  # the sleeping flag is written
+        try:  # the sleeping flag is written; a symbolic link is refused
+            fd = os.open(path, os.O_RDWR | getattr(os, "O_NOFOLLOW", 0))
         except FileNotFoundError:
             return None
+        except OSError as exc:  # ELOOP: a link
+            raise ProtocolError(f"mailbox {path}: cannot open it: {exc}") from None
         try:
             return cls(Path(path), fd)
         finally:
@@ -265,6 +289,15 @@ class MailboxReader:
     def wake(self) -> None:
         """Clear the sleeping flag."""
         self._lib.mb_wake(self._map.sleeping)
+
+    def replaced(self) -> bool:
+        """Whether the sender has removed this mailbox or made a new one at its path
+        (its messages changed size): then close this reader and open the path again."""
+        try:
+            st = os.stat(self.path, follow_symlinks=False)
+        except FileNotFoundError:
+            return True
+        return (st.st_dev, st.st_ino) != self._id
 
     def close(self) -> None:
         self._map.close()
