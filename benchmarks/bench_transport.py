@@ -23,7 +23,10 @@ All figures come from one run on this machine, loopback only:
   orchestrator only takes batched records), in three transport modes:
   ``[transport] poll_us = 0, low_latency = false`` (blocking), ``low_latency =
   false`` (polling) and the default (polling, and ``low_latency = "auto"``,
-  which is on for this run). Each mode is divided by its own floor (the same
+  which is on for this run); a fourth, ``[transport] mailbox = true``, puts
+  the step messages in same-host shared-memory mailboxes (zenoh only rings
+  doorbells) and is divided by the low-latency floor, the fastest zenoh
+  ping-pong. Each mode is divided by its own floor (the same
   waiting and transport) and by the bare floor; the ratio is the median over
   the interleaved pairs. Target: <= 1.3 x floor. The ``lower bound`` lines are
   (floor + in-process step) / floor: the structure's and the fluid's steps are
@@ -444,6 +447,12 @@ def main() -> None:
         "block": ({}, case.with_overrides(transport={"poll_us": 0.0, "low_latency": False})),
         "poll": ({"poll_s": POLL_S}, case.with_overrides(transport={"low_latency": False})),
         "low latency": ({"poll_s": POLL_S, "low_latency": True}, case),
+        # the step messages in same-host mailboxes, zenoh only for doorbells
+        # (compared with the low-latency floor: the best zenoh offers)
+        "mailbox": (
+            {"poll_s": POLL_S, "low_latency": True},
+            case.with_overrides(transport={"mailbox": True}),
+        ),
     }
     floors = {m: PingPong(out_size, back_size, **kw) for m, (kw, _) in modes.items()}
     pp_off = PingPong(out_size, back_size, zenoh_shm=False)
@@ -471,7 +480,7 @@ def main() -> None:
     finally:
         for pp in (*floors.values(), pp_off):
             pp.close()
-        for m in ("block", "poll"):
+        for m in ("block", "poll", "mailbox"):
             dists.pop(m).close()
     dist = dists["low latency"]  # the mode run_distributed takes for this case
 
@@ -499,6 +508,7 @@ def main() -> None:
         "block": "poll_us = 0, no low lat.",
         "poll": f"poll_us = {POLL_S * 1e6:.0f}, no low lat.",
         "low latency": "default (low latency)",
+        "mailbox": "mailbox = true",
     }
     for m in modes:
         t = dist_t[m]
