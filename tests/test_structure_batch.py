@@ -148,3 +148,23 @@ def test_a_failing_member_fails_the_batch_and_moves_no_one(rom):
     for b, c in enumerate(alone):
         o = c.step(3 * DT, DT, {"p": P[b]})
         assert np.array_equal(out["w"][b], o["w"]) and np.array_equal(out["q"][b], o["q"])
+
+
+def test_outputs_the_caller_does_not_use_are_skipped_and_given_afterwards(rom):
+    """``outputs`` without ``w``: the batched step leaves ``w`` out and every
+    other field has the bits of the whole step; each member's ``outputs()``
+    then gives the whole outputs, ``w`` with the bits the whole step gave."""
+    B = 9
+    lean, whole = _members(rom, B), _members(rom, B)
+    used = ("dwdx", "dwdt", "q", "qdot")
+    for k in range(4):
+        P = _pressures(rom, B, k)
+        got = StructureComponent.step_batch(lean, k * DT, DT, {"p": P}, outputs=used)
+        want = StructureComponent.step_batch(whole, k * DT, DT, {"p": P})
+        assert set(got) == set(used)
+        for name in used:
+            assert np.array_equal(got[name], want[name]), (k, name)
+    for b, m in enumerate(lean):
+        o = m.outputs()
+        for name in want:
+            assert np.array_equal(o[name], want[name][b]), (b, name)

@@ -201,6 +201,11 @@ def test_grouped_schedules_chain_at_segment_boundaries_bit_for_bit(
             if (k + 1) % 100 == 0 and k + 1 < STEPS:
                 full = scheme.get_state()["kinematics"]  # the structure's outputs, joined
                 assert full["q"].tobytes() == q[-1].tobytes()
+                # w, which the steps skipped (piston theory reads dwdx, dwdt),
+                # is there for the checkpoint: the mode shapes times q
+                w = np.asarray(full["w"])
+                assert w.shape == (3, rom.n_nodes)
+                np.testing.assert_allclose(w, q[-1] @ rom.phi.T, rtol=1e-12, atol=1e-18)
     got = np.stack(q)  # (steps, B, n)
     for b in range(3):
         assert got[:, b].tobytes() == singles[b].q[1:].tobytes(), b
@@ -245,3 +250,26 @@ def test_a_failing_member_of_a_batched_group_is_named_by_its_ensemble_index(
     assert "point 3" not in str(info.value)
     # a later located error keeps the member's name
     assert "ensemble member 9" in str(info.value.locate(5, 5e-5, replace=True))
+
+
+def test_an_ensemble_steps_only_the_outputs_used_where_its_members_can(
+    rc19_rom_calibrated,
+) -> None:
+    """A structure ensemble (batched step with ``outputs``) skips ``w`` when the
+    caller uses only the rest, and ``outputs()`` gives it back bit for bit; a
+    fluid ensemble cannot select and returns everything."""
+    from components.fluid.component import FluidComponent
+    from orchestrator.assembly import make_fluid_model
+    from orchestrator.case import parse_case
+
+    lean, _ = _structure_group(rc19_rom_calibrated, 6, 0)
+    whole, p = _structure_group(rc19_rom_calibrated, 6, 0)
+    assert lean.selects_outputs
+    got = lean.step(1e-5, 1e-5, {"p": p}, outputs=("dwdx", "dwdt", "q", "qdot"))
+    want = whole.step(1e-5, 1e-5, {"p": p})
+    assert "w" not in got and got["dwdx"].tobytes() == want["dwdx"].tobytes()
+    assert lean.outputs()["w"].tobytes() == want["w"].tobytes()
+    from orchestrator.transport.ensemble import Ensemble
+
+    fluid = Ensemble([FluidComponent(make_fluid_model(parse_case(""))) for _ in range(2)])
+    assert not fluid.selects_outputs

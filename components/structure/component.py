@@ -16,7 +16,7 @@ scheme instead (:class:`~components.structure.newmark.EnergyNewmark`,
 from __future__ import annotations
 
 import weakref
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any
 
 import numpy as np
@@ -258,12 +258,19 @@ class StructureComponent:
 
     @staticmethod
     def step_batch(
-        members: list[StructureComponent], t: float, dt: float, inputs: Mapping[str, np.ndarray]
+        members: list[StructureComponent],
+        t: float,
+        dt: float,
+        inputs: Mapping[str, np.ndarray],
+        outputs: Collection[str] | None = None,
     ) -> Fields:
         """:meth:`step` of B members in one C call, fields stacked on axis 0.
 
         ``inputs["p"]`` has shape (B, N) (``"p_c"``, if given, (B, 1)); the
-        outputs are the members' outputs stacked, (B, ...). Each member's result
+        outputs are the members' outputs stacked, (B, ...). ``outputs``: the
+        fields the caller uses (None: all); on the batched path ``w`` is then
+        skipped unless named (a distributed ensemble whose fluid reads only
+        ``dwdx`` and ``dwdt``; :meth:`outputs` gives it afterwards). Each member's result
         is bit for bit its own :meth:`step` (same load, kernel and output
         arithmetic, all members in one C call, ``rs_step_batch``). Members that
         do not share the ROM, the fast kernel, the integrator and its settings
@@ -278,7 +285,7 @@ class StructureComponent:
 
         batch = BatchStep.cached(members)  # members checked when it was built
         if batch is not None:
-            return batch.step(t, dt, inputs)
+            return batch.step(t, dt, inputs, outputs)
         first = members[0]
         if not all(
             m._integ is not None
@@ -292,7 +299,7 @@ class StructureComponent:
                 m.step(t, dt, {k: v[b] for k, v in inputs.items()}) for b, m in enumerate(members)
             ]
             return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
-        return BatchStep.of(members).step(t, dt, inputs)
+        return BatchStep.of(members).step(t, dt, inputs, outputs)
 
     def get_state(self) -> State:
         """Snapshot: the integrator state (q, v, a, tau, t, n_steps), dt, p_c, delta_T."""
@@ -355,6 +362,12 @@ class StructureComponent:
                 component=self.name,
             )
         return np.ascontiguousarray(a, dtype=np.float64)
+
+    def outputs(self) -> Fields:
+        """The outputs of the current state: those the last step returned
+        (``initialize`` before any step), bit for bit, in fresh arrays."""
+        self._require()
+        return self._outputs()
 
     def _outputs(self) -> Fields:
         surface = self._surface

@@ -242,7 +242,7 @@ def library() -> ctypes.CDLL:
         lib.rs_step_ec.restype = ip
         lib.rs_step_ec.argtypes = lib.rs_step.argtypes
         lib.rs_step_batch.restype = ip
-        lib.rs_step_batch.argtypes = [vp, vp, ip] + [vp] * 13 + [cp, sz, ip, ip] + [vp] * 4
+        lib.rs_step_batch.argtypes = [vp, vp, ip] + [vp] * 13 + [cp, sz, ip, ip] + [vp] * 4 + [ip]
         lib.rs_step_ec_batch.restype = ip
         lib.rs_step_ec_batch.argtypes = lib.rs_step_batch.argtypes
         _LIB = lib
@@ -848,7 +848,10 @@ class BatchStep:
             cls._cache[members[0]] = cached
         return cached
 
-    def step(self, t: float, dt: float, inputs: Any) -> dict[str, np.ndarray]:
+    def step(self, t: float, dt: float, inputs: Any, outputs: Any = None) -> dict[str, np.ndarray]:
+        """One step of every member; ``outputs``: the fields the caller uses (None:
+        all). Without ``"w"`` in them, ``w`` is neither computed nor returned;
+        every other field has the same bits either way."""
         members, integs = self.members, self.integs
         B, N, n = self.B, self.N, self.n
         p = inputs["p"]
@@ -896,7 +899,8 @@ class BatchStep:
         base = buf.ctypes.data
         for i, off in enumerate((0, BN, 2 * BN, 3 * BN, 3 * BN + Bn)):
             self._out[i] = base + 8 * off
-        st = self._call(*self._head, p.ctypes.data, *self._tail)
+        want_w = outputs is None or "w" in outputs
+        st = self._call(*self._head, p.ctypes.data, *self._tail, int(want_w))
         if st:
             self._raise(st, p, t)
         t1 = float(t) + integs[0].dt
@@ -904,7 +908,10 @@ class BatchStep:
             integ.last_iterations = its
             integ.t = t1
             integ.n_steps += 1
-        return {"w": out[0], "dwdx": out[1], "dwdt": out[2], "q": out[3], "qdot": out[4]}
+        fields = {"w": out[0], "dwdx": out[1], "dwdt": out[2], "q": out[3], "qdot": out[4]}
+        if not want_w:
+            del fields["w"]
+        return fields
 
     def _raise(self, st: int, p: np.ndarray, t: float) -> None:
         """The error of the first failed member (no member has advanced)."""

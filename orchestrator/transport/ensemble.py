@@ -11,12 +11,15 @@ component computes alone, so each case is bit for bit its single run.
 Members that offer a batched kernel are stepped through it: a member class
 with ``step_batch(members, t, dt, inputs) -> Fields`` (a classmethod or
 staticmethod taking the list of members and stacked inputs) is used instead of
-the per-member loop.
+the per-member loop. One whose ``step_batch`` also takes ``outputs`` (the
+fields the caller uses) may skip the others (:attr:`Ensemble.selects_outputs`);
+its members then give their whole outputs with ``outputs()``.
 """
 
 from __future__ import annotations
 
 import copy
+import inspect
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -45,6 +48,13 @@ class Ensemble:
         self.members = list(members)
         self.first = first
         self._batch = getattr(type(self.members[0]), "step_batch", None)
+        self.selects_outputs = (
+            self._batch is not None
+            and "outputs" in inspect.signature(self._batch).parameters
+            and callable(getattr(self.members[0], "outputs", None))
+        )
+        """Whether :meth:`step` may skip the outputs not named in its ``outputs``
+        (then :meth:`outputs` gives them all afterwards)."""
 
     def group(self, start: int, stop: int) -> Ensemble:
         """Members ``start .. stop - 1`` as an ensemble of their own (the same
@@ -52,6 +62,11 @@ class Ensemble:
         if not 0 <= start < stop <= self.size:
             raise ProtocolError(f"ensemble group {start}:{stop} is not within 0:{self.size}")
         return Ensemble(self.members[start:stop], first=self.first + start)
+
+    def outputs(self) -> Fields:
+        """The members' whole outputs of their current states, stacked (members
+        with ``outputs()``, see :attr:`selects_outputs`)."""
+        return _stack([m.outputs() for m in self.members])
 
     @property
     def size(self) -> int:
@@ -82,7 +97,17 @@ class Ensemble:
             )
         return _stack([m.initialize(s) for m, s in zip(self.members, setups, strict=True)])
 
-    def step(self, t: float, dt: float, inputs: Mapping[str, np.ndarray]) -> Fields:
+    def step(
+        self,
+        t: float,
+        dt: float,
+        inputs: Mapping[str, np.ndarray],
+        *,
+        outputs: Sequence[str] | None = None,
+    ) -> Fields:
+        """One step of every member, fields stacked. ``outputs``: the fields the
+        caller uses (None: all); with :attr:`selects_outputs` the others may be
+        missing from the result."""
         for name, a in inputs.items():
             if a.shape[:1] != (self.size,):
                 raise ProtocolError(
@@ -90,6 +115,8 @@ class Ensemble:
                 )
         if self._batch is not None:
             try:
+                if outputs is not None and self.selects_outputs:
+                    return dict(self._batch(self.members, t, dt, inputs, outputs=outputs))
                 return dict(self._batch(self.members, t, dt, inputs))
             except SimulationError as exc:
                 b = self._failed_member(exc, inputs)

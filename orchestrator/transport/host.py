@@ -23,6 +23,7 @@ the orchestrator decides to stop the run.
 
 from __future__ import annotations
 
+import functools
 import gc
 import logging
 import os
@@ -782,18 +783,35 @@ class ComponentHost:
         fast = wire.StepReader(self.run_id, self.upstream, s.reads)
         read, recv = fast.read, self._data.recv
         mail = self._next_payload if s.mailbox else None
-        for k in range(s.k0, s.k0 + s.n_steps):
-            self._step_now = k
-            # the fast path inline: the expected message, checked by its bytes
-            payload = mail(None) if mail else recv().payload.to_bytes()
-            inputs = read(payload, k)
-            if inputs is None:
-                inputs = self._recv(k, s.reads, fast, payload)
-            out = comp.step(k * s.dt, s.dt, inputs)
-            self._publish(k + 1 if s.role == LEADER else k, s.dt, out, s.send)
-            self._last_outputs = out
-            if batch is not None:
-                batch.add(k + 1, out)
+        used = self._used_outputs(s)
+        step = comp.step if used is None else functools.partial(comp.step, outputs=used)
+        try:
+            for k in range(s.k0, s.k0 + s.n_steps):
+                self._step_now = k
+                # the fast path inline: the expected message, checked by its bytes
+                payload = mail(None) if mail else recv().payload.to_bytes()
+                inputs = read(payload, k)
+                if inputs is None:
+                    inputs = self._recv(k, s.reads, fast, payload)
+                out = step(k * s.dt, s.dt, inputs)
+                self._publish(k + 1 if s.role == LEADER else k, s.dt, out, s.send)
+                self._last_outputs = out
+                if batch is not None:
+                    batch.add(k + 1, out)
+        finally:
+            if used is not None and self._last_outputs is not None:
+                # the whole outputs of the state reached (the last step's bits)
+                try:
+                    self._last_outputs = comp.outputs()
+                except Exception:  # the schedule's own error (if any) goes on
+                    log.exception("%s: outputs after the schedule", self.name)
+
+    def _used_outputs(self, s: Schedule) -> tuple[str, ...] | None:
+        """The outputs a schedule uses (sent and recorded), for an ensemble
+        that can skip the others (:attr:`Ensemble.selects_outputs`); else None."""
+        if not s.send or not getattr(self.component, "selects_outputs", False):
+            return None
+        return tuple(dict.fromkeys((*s.send, *s.record)))
 
     def _steps_grouped(self, s: Schedule, batch: _RecordBatch | None) -> None:
         """The steps of a pipelined schedule: each step group by group, in order.
@@ -841,16 +859,18 @@ class ComponentHost:
         last: list[Fields] = [{} for _ in spans]
         recv = self._data.recv
         mail = self._next_payload if s.mailbox else None
+        used = self._used_outputs(s)
+        steps = [p.step if used is None else functools.partial(p.step, outputs=used) for p in parts]
         try:
             for k in range(s.k0, s.k0 + s.n_steps):
                 self._step_now = k
                 out_k = k + 1 if leader else k
-                for g, part in enumerate(parts):
+                for g, step in enumerate(steps):
                     payload = mail(g) if mail else recv().payload.to_bytes()
                     inputs = readers[g].read(payload, k)
                     if inputs is None:
                         inputs = self._recv(k, reads[g], readers[g], payload, group=g)
-                    out = part.step(k * s.dt, s.dt, inputs)
+                    out = step(k * s.dt, s.dt, inputs)
                     self._publish(out_k, s.dt, out, s.send, g)
                     last[g] = out
                 if batch is not None:
@@ -860,7 +880,10 @@ class ComponentHost:
             self._published = None
             raise
         if s.n_steps:
-            self._last_outputs = {n: np.concatenate([o[n] for o in last]) for n in last[0]}
+            if used is not None:  # the whole outputs of the state reached
+                self._last_outputs = comp.outputs()
+            else:
+                self._last_outputs = {n: np.concatenate([o[n] for o in last]) for n in last[0]}
             if leader:
                 self._published = (s.k0 + s.n_steps, s.groups)
 

@@ -61,11 +61,14 @@ void rs_load(int n, int N, const double *restrict negT, const double *restrict F
 }
 
 /* Nodes [i0, i1) of w = phi^T q, x = phix^T q, t = phi^T v (one member):
- * per node the modes in order, so any node range gives the same bits. */
-static inline void rs_nodes(int n, int N, int i0, int i1, const double *restrict phi,
-                            const double *restrict phix, const double *restrict q,
-                            const double *restrict v, double *restrict w, double *restrict x,
-                            double *restrict t)
+ * per node the modes in order, so any node range gives the same bits.  dow
+ * (a constant at every call, so the compiler drops the w sums for 0): w is
+ * computed; each of w, x, t has its own sums, so skipping w changes no bit
+ * of x and t. */
+static inline void rs_nodes_any(int n, int N, int i0, int i1, const double *restrict phi,
+                                const double *restrict phix, const double *restrict q,
+                                const double *restrict v, double *restrict w,
+                                double *restrict x, double *restrict t, const int dow)
 {
     int i = i0;
 #ifdef RS_HAVE_VEC
@@ -78,13 +81,13 @@ static inline void rs_nodes(int n, int N, int i0, int i1, const double *restrict
             const double qj = q[j], vj = v[j];
             for (int k = 0; k < 4; ++k) {
                 const rs_vec ak = RS_VEC(a + 4 * k);
-                W[k] += qj * ak;
+                if (dow) W[k] += qj * ak;
                 T[k] += vj * ak;
                 X[k] += qj * RS_VEC(b + 4 * k);
             }
         }
         for (int k = 0; k < 4; ++k) {
-            *(rs_vec *)(w + i + 4 * k) = W[k];
+            if (dow) *(rs_vec *)(w + i + 4 * k) = W[k];
             *(rs_vec *)(x + i + 4 * k) = X[k];
             *(rs_vec *)(t + i + 4 * k) = T[k];
         }
@@ -94,14 +97,22 @@ static inline void rs_nodes(int n, int N, int i0, int i1, const double *restrict
         double wi = 0.0, xi = 0.0, ti = 0.0;
         for (int j = 0; j < n; ++j) {
             const double a = phi[(size_t)j * N + i];
-            wi += q[j] * a;
+            if (dow) wi += q[j] * a;
             ti += v[j] * a;
             xi += q[j] * phix[(size_t)j * N + i];
         }
-        w[i] = wi;
+        if (dow) w[i] = wi;
         x[i] = xi;
         t[i] = ti;
     }
+}
+
+static inline void rs_nodes(int n, int N, int i0, int i1, const double *restrict phi,
+                            const double *restrict phix, const double *restrict q,
+                            const double *restrict v, double *restrict w, double *restrict x,
+                            double *restrict t)
+{
+    rs_nodes_any(n, N, i0, i1, phi, phix, q, v, w, x, t, 1);
 }
 
 void rs_outputs(int n, int N, const double *restrict phi, const double *restrict phix,
@@ -189,7 +200,7 @@ static inline void rs_dot4(const double *restrict row, const double *const *pb, 
 static inline void rs_nodes8(int n, int N, int i0, int i1, const double *restrict phi,
                              const double *restrict phix, const double *restrict q,
                              const double *restrict v, double *restrict w, double *restrict x,
-                             double *restrict t)
+                             double *restrict t, const int dow)
 {
     int i = i0;
     for (; i + 32 <= i1; i += 32) {
@@ -200,21 +211,21 @@ static inline void rs_nodes8(int n, int N, int i0, int i1, const double *restric
             const double qj = q[j], vj = v[j];
             for (int k = 0; k < 4; ++k) {
                 const rs_vec8 ak = RS_VEC8(a + 8 * k);
-                W[k] += qj * ak;
+                if (dow) W[k] += qj * ak;
                 T[k] += vj * ak;
                 X[k] += qj * RS_VEC8(b + 8 * k);
             }
         }
         for (int k = 0; k < 4; ++k) {
-            *(rs_vec8 *)(w + i + 8 * k) = W[k];
+            if (dow) *(rs_vec8 *)(w + i + 8 * k) = W[k];
             *(rs_vec8 *)(x + i + 8 * k) = X[k];
             *(rs_vec8 *)(t + i + 8 * k) = T[k];
         }
     }
-    rs_nodes(n, N, i, i1, phi, phix, q, v, w, x, t);
+    rs_nodes_any(n, N, i, i1, phi, phix, q, v, w, x, t, dow);
 }
 #else
-#define rs_nodes8 rs_nodes
+#define rs_nodes8 rs_nodes_any
 #endif
 
 static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int ec, int B,
@@ -223,11 +234,11 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
                              double *q, double *v, double *a, double *work, int *status,
                              int *iterations, int *failed_point, char *msg, size_t msg_len, int n,
                              int N, const double *negT, const double *phi, const double *phix,
-                             double *const *out)
+                             double *const *out, int want_w)
 {
     if (model == NULL || state == NULL || Fpc_of == NULL || p == NULL || F == NULL ||
         q == NULL || v == NULL || a == NULL || negT == NULL || phi == NULL || phix == NULL ||
-        out == NULL || out[0] == NULL || out[1] == NULL || out[2] == NULL || out[3] == NULL ||
+        out == NULL || (want_w && out[0] == NULL) || out[1] == NULL || out[2] == NULL || out[3] == NULL ||
         out[4] == NULL || B < 0 || n != rk_model_n(model) || N <= 0 ||
         (rk_model_n_thermal(model) > 0 && (tau_of == NULL || tau == NULL))) {
         if (msg != NULL && msg_len > 0) {
@@ -273,11 +284,17 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
     for (int i0 = 0; i0 < N; i0 += RS_NODE_BLOCK) {
         const int i1 = i0 + RS_NODE_BLOCK < N ? i0 + RS_NODE_BLOCK : N;
         for (int b = 0; b < B; ++b) {
-            const size_t o = b * sN;
-            if (B >= RS_WIDE_MIN)
-                rs_nodes8(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, ow + o, ox + o, ot + o);
+            const double *qb = q + b * sn, *vb = v + b * sn;
+            double *wb = want_w ? ow + b * sN : NULL, *xb = ox + b * sN, *tb = ot + b * sN;
+            if (B >= RS_WIDE_MIN) {
+                if (want_w)
+                    rs_nodes8(n, N, i0, i1, phi, phix, qb, vb, wb, xb, tb, 1);
+                else
+                    rs_nodes8(n, N, i0, i1, phi, phix, qb, vb, wb, xb, tb, 0);
+            } else if (want_w)
+                rs_nodes_any(n, N, i0, i1, phi, phix, qb, vb, wb, xb, tb, 1);
             else
-                rs_nodes(n, N, i0, i1, phi, phix, q + b * sn, v + b * sn, ow + o, ox + o, ot + o);
+                rs_nodes_any(n, N, i0, i1, phi, phix, qb, vb, wb, xb, tb, 0);
         }
     }
     memcpy(out[3], q, (size_t)B * sn * sizeof(double));
@@ -299,7 +316,8 @@ static int rs_step_batch_any(const rk_model *model, const rk_options *opt, int e
  * step and the outputs are bit for bit each member's rs_step; the outputs go
  * field by field: out[0], out[1], out[2] point to w, dw/dx, dw/dt [B][N],
  * out[3], out[4] to q, v [B][n] (each field contiguous: it goes on the wire
- * as is).  All or nothing: if any member fails, no state[b] is written
+ * as is); want_w = 0 skips w (out[0] untouched, may be NULL), leaving every
+ * other bit as it is.  All or nothing: if any member fails, no state[b] is written
  * (status, iterations, *failed_point and msg as from rk_step_batch).
  */
 int rs_step_batch(const rk_model *model, const rk_options *opt, int B, double *const *state,
@@ -307,11 +325,11 @@ int rs_step_batch(const rk_model *model, const rk_options *opt, int B, double *c
                   double *tau, double *F, double *q, double *v, double *a, double *work,
                   int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
                   int n, int N, const double *negT, const double *phi, const double *phix,
-                  double *const *out)
+                  double *const *out, int want_w)
 {
     return rs_step_batch_any(model, opt, 0, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
                              status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
-                             phix, out);
+                             phix, out, want_w);
 }
 
 /* rs_step_batch with the energy-conserving step (rk_step_ec_batch). */
@@ -320,9 +338,9 @@ int rs_step_ec_batch(const rk_model *model, const rk_options *opt, int B, double
                      double *tau, double *F, double *q, double *v, double *a, double *work,
                      int *status, int *iterations, int *failed_point, char *msg, size_t msg_len,
                      int n, int N, const double *negT, const double *phi, const double *phix,
-                     double *const *out)
+                     double *const *out, int want_w)
 {
     return rs_step_batch_any(model, opt, 1, B, state, tau_of, Fpc_of, p, tau, F, q, v, a, work,
                              status, iterations, failed_point, msg, msg_len, n, N, negT, phi,
-                             phix, out);
+                             phix, out, want_w);
 }
