@@ -129,6 +129,7 @@ def test_a_failed_grouped_schedule_keeps_the_last_outputs_and_publishes_nothing(
             recv=lambda: SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: next(feed)))
         ),
         _publish=lambda *args, **kwargs: None,
+        _used_outputs=lambda s: None,  # every output (no selection)
         _published=(0, groups),
         _last_outputs=outputs,
         _step_now=0,

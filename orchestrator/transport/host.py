@@ -13,8 +13,10 @@ of them) and joins a run:
    scheme. The fields then flow component to component, one round trip per
    step, without passing through the orchestrator.
 
-The hot path blocks on the data subscriber's FIFO (the fastest receive the
-zenoh Python API offers). It has no timeout, so every event that must end the
+The hot path polls, then blocks on, the data subscriber's FIFO (the fastest
+receive the zenoh Python API offers), or in a schedule with ``mailbox`` the
+upstream's same-host mailbox (:mod:`orchestrator.transport.mailbox`) and the
+same FIFO for doorbells. It has no timeout, so every event that must end the
 wait (a peer's liveliness token vanishing, an ``abort`` call) is delivered as a
 session-local ``fault`` message on the same key. A message that fails the
 protocol checks is rejected, reported on ``report/<name>`` and the wait goes on;
