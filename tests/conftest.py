@@ -44,3 +44,20 @@ def rom_file(tmp_path_factory, rc19_rom_calibrated):
     path = tmp_path_factory.mktemp("rom") / "rc19_f260.h5"
     save_rom(rc19_rom_calibrated, path)
     return path
+
+
+@pytest.fixture(scope="session")
+def load_singles(tmp_path_factory, rom_file):
+    """The in-process single run of each of ``transport_procs.LOADS``
+    (``ENSEMBLE_STEPS`` steps): what each ensemble member must equal bit for bit."""
+    from orchestrator.recorder import read_results
+    from orchestrator.run import run
+    from tests.transport_procs import ENSEMBLE_STEPS, LOADS, rc19_file_case
+
+    tmp = tmp_path_factory.mktemp("singles")
+    return [
+        read_results(
+            run(rc19_file_case(tmp, rom_file, f"s{i}", steps=ENSEMBLE_STEPS, extra=load)).rundir
+        )
+        for i, load in enumerate(LOADS)
+    ]

@@ -19,23 +19,17 @@ import pytest
 
 from components.errors import ComponentDiedError, ProtocolError, SetupError
 from orchestrator.recorder import read_results
-from orchestrator.run import run
 from orchestrator.transport.ensemble import group_sizes, run_ensemble
 from orchestrator.transport.host import LEADER, Schedule
-from tests.transport_procs import rc19_file_case, serve_children
+from tests.transport_procs import ENSEMBLE_STEPS as STEPS
+from tests.transport_procs import LOADS, rc19_file_case, serve_children
 
-STEPS = 300
 SPAWN = """
 [components.structure]
 where = "spawn"
 [components.fluid]
 where = "spawn"
 """
-LOADS = (
-    "",  # the RC-19 case
-    "[load]\ndelta_T = 20.0\np_c = 50.0e3\n",
-    "[load]\ndelta_T = 5.0\np_c = 30.0e3\n",
-)
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", placement=""):
@@ -47,16 +41,6 @@ def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", pl
         output="flush_every = 100",
         extra=f"{extra}\n{placement}",
     )
-
-
-@pytest.fixture(scope="module")
-def singles(tmp_path_factory, rom_file):
-    """The in-process single run of each load."""
-    tmp = tmp_path_factory.mktemp("singles")
-    return [
-        read_results(run(_case(tmp, rom_file, f"single{i}", extra=load)).rundir)
-        for i, load in enumerate(LOADS)
-    ]
 
 
 def _assert_same(a, b) -> None:
@@ -87,7 +71,9 @@ def test_schedule_groups_go_on_the_wire_and_bad_ones_are_rejected() -> None:
 
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("groups", [2, 3])
-def test_pipelined_members_equal_their_single_runs(tmp_path, rom_file, singles, groups) -> None:
+def test_pipelined_members_equal_their_single_runs(
+    tmp_path, rom_file, load_singles, groups
+) -> None:
     # 5 members, loads interleaved so that every group mixes cases; 3 groups: 2, 2, 1
     which = [0, 1, 2, 1, 0]
     cases = [
@@ -97,7 +83,7 @@ def test_pipelined_members_equal_their_single_runs(tmp_path, rom_file, singles, 
     results = run_ensemble(cases, groups=groups)
     for b, (i, r) in enumerate(zip(which, results, strict=True)):
         assert r.status == "completed", b
-        _assert_same(singles[i], read_results(r.rundir))
+        _assert_same(load_singles[i], read_results(r.rundir))
     assert not serve_children()
 
 
@@ -167,7 +153,7 @@ def test_groups_that_do_not_split_the_ensemble_are_rejected_naming_them(
 
 @pytest.mark.timeout(90)
 def test_grouped_schedules_chain_at_segment_boundaries_bit_for_bit(
-    tmp_path, rom_file, singles
+    tmp_path, rom_file, load_singles
 ) -> None:
     """Schedules of 100 steps (checkpoint segments), 2 uneven groups: each ends
     with both groups at the same step, the next one picks up the messages the
@@ -208,7 +194,7 @@ def test_grouped_schedules_chain_at_segment_boundaries_bit_for_bit(
                 np.testing.assert_allclose(w, q[-1] @ rom.phi.T, rtol=1e-12, atol=1e-18)
     got = np.stack(q)  # (steps, B, n)
     for b in range(3):
-        assert got[:, b].tobytes() == singles[b].q[1:].tobytes(), b
+        assert got[:, b].tobytes() == load_singles[b].q[1:].tobytes(), b
     assert not serve_children()
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import re
 import signal
 import stat
 import subprocess
@@ -29,11 +30,10 @@ import pytest
 from components.errors import ComponentDiedError, ProtocolError, SetupError
 from orchestrator.case import parse_case
 from orchestrator.recorder import read_results
-from orchestrator.run import run
 from orchestrator.transport import mailbox, wire
 from orchestrator.transport.host import FOLLOWER, SHM_MIN_BYTES, Schedule
 from orchestrator.transport.mailbox import MailboxReader, MailboxWriter, mailbox_path
-from tests.transport_procs import rc19_file_case, serve_children
+from tests.transport_procs import ENSEMBLE_STEPS, LOADS, rc19_file_case, serve_children
 
 pytestmark = pytest.mark.skipif(
     not mailbox.available(), reason="no /dev/shm or no C compiler for the mailboxes"
@@ -48,7 +48,19 @@ def run_id():
     """A fresh run id; its mailbox files are removed afterwards."""
     rid = f"mbtest-{uuid.uuid4().hex[:16]}"
     yield rid
-    mailbox.remove_run(rid)
+    for p in Path("/dev/shm").glob(f"panel-cosim-{rid}-*"):
+        p.unlink(missing_ok=True)
+
+
+def _untokened(run_id: str, names) -> set[str]:
+    """The file names of a run without the orchestrator's mailbox token (which
+    each must have: eight hex digits after the run id)."""
+    out = set()
+    for name in names:
+        m = re.fullmatch(rf"panel-cosim-{re.escape(run_id)}-[0-9a-f]{{8}}-(.+)", name)
+        assert m, f"{name}: no mailbox token"
+        out.add(f"panel-cosim-{run_id}-{m.group(1)}")
+    return out
 
 
 def _filled(step: int, shapes=SHAPES) -> dict[str, np.ndarray]:
@@ -297,12 +309,45 @@ def test_files_are_private_and_removed_per_run(run_id) -> None:
 
 def test_removing_a_run_leaves_a_run_whose_id_extends_it(run_id) -> None:
     w = MailboxWriter(mailbox_path(f"{run_id}-2", "fluid"), 100)
+    # run ids may hold "." too: "<run>-structure.v2" is another run, not a temp name
+    dotted = MailboxWriter(mailbox_path(f"{run_id}-structure.v2", "fluid", 3), 100)
     try:
         mailbox.remove_run(run_id)
-        assert w.path.exists()
+        assert w.path.exists() and dotted.path.exists()
     finally:
         w.close()
-        mailbox.remove_run(f"{run_id}-2")
+        dotted.close()
+
+
+def test_two_tokens_of_one_run_id_never_share_a_file(run_id) -> None:
+    """Two runs given the same run id at once (their orchestrators' tokens
+    differ) write and remove only their own mailboxes."""
+    sw = wire.StepWriter(run_id, "structure", SHAPES)
+    a = MailboxWriter(mailbox_path(run_id, "structure", token="0a0a0a0a"), sw.size)
+    b = MailboxWriter(mailbox_path(run_id, "structure", token="0b0b0b0b"), sw.size)
+    try:
+        assert a.path != b.path and run_id in a.path.name and "0a0a0a0a" in a.path.name
+        ra = MailboxReader.open(a.path)
+        assert b.write(sw, 7, 0.0, _filled(7)) is True
+        assert ra.take() is None  # B's message never reaches A's reader
+        assert a.write(sw, 3, 0.0, _filled(3)) is True and _step(ra.take(), run_id) == 3
+        ra.close()
+        assert mailbox.remove_run(run_id, token="0b0b0b0b") == 1
+        assert a.path.exists() and not b.path.exists()
+    finally:
+        a.close()
+        b.close()
+    from orchestrator.transport.distributed import Cluster
+
+    case = parse_case(f"{SPAWN}[transport]\nrun_id = 'fixed'\n")
+    one, two = Cluster(case), Cluster(case)  # the same case file run twice at once
+    try:
+        assert one.run_id == two.run_id == "fixed"
+        assert re.fullmatch("[0-9a-f]{8}", one.mailbox_token)
+        assert one.mailbox_token != two.mailbox_token
+    finally:
+        one.close()
+        two.close()
 
 
 WRITER = """
@@ -384,11 +429,14 @@ REMOTE_FLUID = (
 
 
 def test_schedule_mailbox_goes_on_the_wire() -> None:
-    s = Schedule(0, 10, 1e-5, FOLLOWER, {"p": (5, N)}, mailbox=True)
-    assert s.to_wire()["mailbox"] is True
+    s = Schedule(0, 10, 1e-5, FOLLOWER, {"p": (5, N)}, mailbox="0a1b2c3d")
+    assert s.to_wire()["mailbox"] == "0a1b2c3d"
     assert Schedule.from_wire(s.to_wire()) == s
     old = {k: v for k, v in s.to_wire().items() if k != "mailbox"}
-    assert Schedule.from_wire(old).mailbox is False  # a schedule without the key
+    assert Schedule.from_wire(old).mailbox == ""  # a schedule without the key: zenoh
+    for bad in (True, "False", "../x", "0A1B"):  # only a token of hex digits names files
+        with pytest.raises(ProtocolError, match="schedule mailbox"):
+            Schedule.from_wire({**old, "mailbox": bad})
 
 
 class _Handle:
@@ -432,7 +480,8 @@ def test_only_ensembles_step_messages_go_through_mailboxes(
         cluster.start_schedule(0, 10, 1e-5, shapes, groups=groups)
         for h in handles.values():
             (s,) = h.schedules
-            assert Schedule.from_wire(s).mailbox is expected
+            token = Schedule.from_wire(s).mailbox
+            assert bool(token) is expected and (not token or token == cluster.mailbox_token)
     finally:
         cluster.handles = {}
         cluster.close()
@@ -476,12 +525,7 @@ def test_mailbox_auto_resolves_per_placement() -> None:
 
 # -- end to end ---------------------------------------------------------------------
 
-STEPS = 300
-LOADS = (
-    "",  # the RC-19 case
-    "[load]\ndelta_T = 20.0\np_c = 50.0e3\n",
-    "[load]\ndelta_T = 5.0\np_c = 30.0e3\n",
-)
+STEPS = ENSEMBLE_STEPS
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", transport=""):
@@ -493,16 +537,6 @@ def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", tr
         output="flush_every = 100",
         extra=f"{extra}\n{SPAWN}[transport]\n{transport}\n",
     )
-
-
-@pytest.fixture(scope="module")
-def singles(tmp_path_factory, rom_file):
-    """The in-process single run of each load."""
-    tmp = tmp_path_factory.mktemp("singles")
-    return [
-        read_results(run(rc19_file_case(tmp, rom_file, f"s{i}", steps=STEPS, extra=load)).rundir)
-        for i, load in enumerate(LOADS)
-    ]
 
 
 class _Watch:
@@ -541,7 +575,7 @@ def _left(run_id: str) -> list[Path]:
     ids=["5-true", "10x2-auto", "5-false"],
 )
 def test_mailbox_ensembles_equal_their_single_runs(
-    tmp_path, rom_file, singles, run_id, size, groups, setting
+    tmp_path, rom_file, load_singles, run_id, size, groups, setting
 ) -> None:
     from orchestrator.transport.ensemble import run_ensemble
 
@@ -557,7 +591,7 @@ def test_mailbox_ensembles_equal_their_single_runs(
         seen = watch.stop()
     for b, (i, r) in enumerate(zip(which, results, strict=True)):
         assert r.status == "completed", b
-        got, want = read_results(r.rundir), singles[i]
+        got, want = read_results(r.rundir), load_singles[i]
         assert got.rows == want.rows == STEPS + 1
         for name in ("time", "q", "qdot", "probe_w", "probe_dwdt"):
             x, y = getattr(want, name), getattr(got, name)
@@ -566,7 +600,7 @@ def test_mailbox_ensembles_equal_their_single_runs(
         assert seen == {}
     else:
         tails = [""] if groups == 1 else [f"-g{g}" for g in range(groups)]
-        assert set(seen) == {
+        assert _untokened(run_id, seen) == {
             f"panel-cosim-{run_id}-{c}{t}" for c in ("structure", "fluid") for t in tails
         }
         assert set(seen.values()) == {0o600}
@@ -599,7 +633,7 @@ def test_killed_fluid_stops_a_mailbox_ensemble_naming_it(tmp_path, rom_file, run
             time.sleep(0.01)
         time.sleep(0.3)  # well into the steps
         assert thread.is_alive(), box
-        assert {p.name for p in _left(run_id)} == {
+        assert _untokened(run_id, (p.name for p in _left(run_id))) == {
             f"panel-cosim-{run_id}-structure",
             f"panel-cosim-{run_id}-fluid",
         }

@@ -284,3 +284,27 @@ def test_grouped_step_messages_carry_their_group_and_are_checked_by_it() -> None
     with pytest.raises(ProtocolError, match=r"'p' from 'fluid' at step 7 group 1: shape"):
         wire.check_fields(env, {"p": (3, 861)}, step=7, group=1)
     wire.check_fields(env, {"p": (2, 861)}, step=7, group=1)
+
+
+@pytest.mark.parametrize("group", [None, 0, 300])
+def test_fixed_layout_aligns_every_array_and_stays_plain_msgpack(group) -> None:
+    """Every array's data starts 8-byte aligned in the message (padding as
+    wider string headers), for empty, small (bin8), mid (bin16) and large
+    (bin32) arrays, 1-D and 2-D: any msgpack reader decodes it to the same
+    arrays, and the fast reader hands out aligned views."""
+    shapes = {"a": (0,), "b": (3,), "c": (2, 0), "d": (100, 50), "e": (9000,), "f": (2, 5)}
+    writer = wire.StepWriter("run1", "structure", shapes, group)
+    rng = np.random.default_rng(3)
+    fields = {n: rng.standard_normal(s) for n, s in shapes.items()}
+    msg = bytes(writer.write(4, 0.25, fields))
+    assert all(offset % 8 == 0 for _, offset, _, _ in writer.layout.arrays)
+    plain = msgpack.unpackb(msg, raw=False)
+    for n, s in shapes.items():
+        a = plain["fields"][n]
+        assert a["dtype"] == "<f8" and a["shape"] == list(s)
+        assert np.frombuffer(a["data"], "<f8").reshape(s).tobytes() == fields[n].tobytes()
+    env = wire.decode(msg, run_id="run1")
+    got = wire.StepReader("run1", "structure", shapes, group).read(msg, 4)
+    for n in shapes:
+        assert env.fields[n].tobytes() == fields[n].tobytes() == got[n].tobytes()
+        assert got[n].flags.aligned

@@ -14,6 +14,14 @@ from orchestrator.transport.session import free_tcp_port, loopback_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RC19 = ROOT / "cases" / "rc19.toml"
+ENSEMBLE_STEPS = 300
+"""Steps of the ensemble tests' runs (and of their single-run references)."""
+LOADS = (
+    "",  # the RC-19 case
+    "[load]\ndelta_T = 20.0\np_c = 50.0e3\n",
+    "[load]\ndelta_T = 5.0\np_c = 30.0e3\n",
+)
+"""The ensemble tests' member loads (``[load]`` tables), one per reference single run."""
 
 
 def endpoint() -> str:

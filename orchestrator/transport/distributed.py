@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
 import shutil
 import tempfile
 import threading
@@ -216,6 +217,9 @@ class Cluster:
         self.run_id = run_id_of(case, run_id)
         self.mailbox = mailbox_for(case)
         self._mailbox_all = case.transport.mailbox is True
+        # the mailbox files' name of this run (a second run given the same
+        # run id, at the same time, gets other files)
+        self.mailbox_token = secrets.token_hex(4) if self.mailbox else ""
         self.members = {
             n: _Member(n, _placement(case, n).where, _placement(case, n).timeout_s)
             for n in COMPONENTS
@@ -463,11 +467,13 @@ class Cluster:
         # "auto": mailboxes where zenoh's per-message cost outweighs the
         # message, ensembles' step messages (a single RC-19 run's are 14 kB);
         # true: every step message
-        parts = max(1, len(groups))
+        # (the largest group's message: the groups' rows of the stacked fields)
+        share = max(groups) / sum(groups) if groups else 1.0
         largest = max(
-            8 * sum(int(np.prod(v)) for v in shapes[n].values()) // parts for n in COMPONENTS
+            8 * sum(int(np.prod(v)) for v in shapes[n].values()) * share for n in COMPONENTS
         )
-        use_mailbox = self.mailbox and (self._mailbox_all or largest >= SHM_MIN_BYTES)
+        use = self.mailbox and (self._mailbox_all or largest >= SHM_MIN_BYTES)
+        use_mailbox = self.mailbox_token if use else ""
         self._final_seen = False
         self._last_progress = time.monotonic()
         self._pending.clear()
@@ -713,7 +719,7 @@ class Cluster:
         if self._case_file is not None:
             Path(self._case_file).unlink(missing_ok=True)
         if self.mailbox:  # those of a killed process too
-            mailbox.remove_run(self.run_id, COMPONENTS)
+            mailbox.remove_run(self.run_id, COMPONENTS, token=self.mailbox_token)
         spawned = [m.spawned for m in self.members.values() if m.spawned is not None]
         if self._own_log_dir and all(p.exit_code() == 0 for p in spawned):
             shutil.rmtree(self.log_dir, ignore_errors=True)

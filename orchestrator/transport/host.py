@@ -30,6 +30,7 @@ import gc
 import logging
 import os
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -87,11 +88,12 @@ class Schedule:
         fields in a message of its own (version 2, with ``group``), so one
         component steps a group while the other computes the previous one.
         Empty: the whole ensemble (or the single component) in one message.
-    mailbox : bool
-        Step messages go through same-host shared-memory mailboxes
+    mailbox : str
+        Non-empty: step messages go through same-host shared-memory mailboxes
         (:mod:`orchestrator.transport.mailbox`), with zenoh doorbells, instead
-        of zenoh samples; the orchestrator sets it only for processes it
-        spawned on its own host.
+        of zenoh samples, their files named with this token (hex digits, the
+        orchestrator's for the run); the orchestrator sets it only for
+        processes it spawned on its own host. Empty: zenoh samples.
     """
 
     k0: int
@@ -104,7 +106,7 @@ class Schedule:
     record_interval_s: float = 0.02
     send: tuple[str, ...] = ()
     groups: tuple[int, ...] = ()
-    mailbox: bool = False
+    mailbox: str = ""
 
     @classmethod
     def from_wire(cls, m: Mapping[str, Any]) -> Schedule:
@@ -120,12 +122,14 @@ class Schedule:
                 record_interval_s=float(m.get("record_interval_s", 0.02)),
                 send=tuple(str(x) for x in m.get("send", ())),
                 groups=tuple(int(x) for x in m.get("groups", ())),
-                mailbox=bool(m.get("mailbox", False)),
+                mailbox=str(m.get("mailbox", "")),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ProtocolError(f"malformed schedule {m!r}: {exc}") from None
         if s.role not in (LEADER, FOLLOWER) or s.n_steps < 0 or s.k0 < 0 or not s.dt > 0:
             raise ProtocolError(f"invalid schedule {m!r}")
+        if not re.fullmatch(r"[0-9a-f]{0,32}", s.mailbox):
+            raise ProtocolError(f"schedule mailbox {s.mailbox!r}: not a token of hex digits")
         if any(g <= 0 for g in s.groups):
             raise ProtocolError(f"schedule groups {list(s.groups)}: sizes must be positive")
         return s
@@ -381,7 +385,7 @@ class ComponentHost:
         self._writers: dict[int | None, wire.StepWriter] = {}
         self._step_now = 0  # the step the schedule is at, for its log lines
         # same-host mailboxes (a schedule with ``mailbox``), per group (None: no groups)
-        self._use_mailbox = False
+        self._use_mailbox = ""  # the schedule's mailbox token ("": zenoh samples)
         self._grouped = False
         self._outboxes: dict[int | None, mailbox.MailboxWriter] = {}
         self._inboxes: dict[int | None, mailbox.MailboxReader] = {}
@@ -672,9 +676,10 @@ class ComponentHost:
         box = self._outboxes.get(group)
         if box is None or box.size != writer.size:
             if box is not None:
-                box.close()
+                self._outboxes.pop(group).close()
             box = self._outboxes[group] = mailbox.MailboxWriter(
-                mailbox.mailbox_path(self.run_id, self.name, group), writer.size
+                mailbox.mailbox_path(self.run_id, self.name, group, token=self._use_mailbox),
+                writer.size,
             )
         ring = box.write(writer, k, t, outputs)
         if ring is None:
@@ -697,7 +702,7 @@ class ComponentHost:
         while True:
             if box is None:
                 box = mailbox.MailboxReader.open(
-                    mailbox.mailbox_path(self.run_id, self.upstream, group)
+                    mailbox.mailbox_path(self.run_id, self.upstream, group, token=self._use_mailbox)
                 )
                 if box is not None:
                     self._inboxes[group] = box
@@ -748,6 +753,8 @@ class ComponentHost:
 
     def _run(self, s: Schedule) -> None:
         self._step_now = s.k0
+        if s.mailbox != self._use_mailbox:
+            self._close_mailboxes()  # another run's token: other files
         self._use_mailbox = s.mailbox
         self._grouped = bool(s.groups)
         batch = _RecordBatch(self, s) if s.role == LEADER and s.record else None

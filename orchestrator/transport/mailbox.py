@@ -7,8 +7,10 @@ whatever the message's size: for an ensemble stepped in groups, that is more
 than the steps themselves. A *mailbox* takes the step data off that path:
 
 * a file in shared memory (``/dev/shm``) per sender and group, created by the
-  sender (mode 0600, named after the run id, so another run or user cannot
-  reach it), holding the sender's latest step message: the same bytes as on
+  sender (mode 0600, named after the run id and the orchestrator's token for
+  the run, so another run, even one given the same run id, or another user
+  cannot reach it; a reader takes only such a file), holding the sender's
+  latest step message: the same bytes as on
   zenoh, checked by the receiver the same way;
 * a seqlock over it (``csrc/mailbox.c``): the sender makes the sequence number
   odd, writes the message and makes it even; the receiver copies the message
@@ -26,9 +28,11 @@ message per sender and group, answered before the next) means a mailbox
 never holds two unread messages; the seqlock makes a late reader skip a
 message being overwritten rather than read it torn.
 
-The orchestrator turns mailboxes on per schedule (``Schedule.mailbox``) for
-components it spawned on its own host, and removes a run's mailbox files when
-it closes the run (:func:`remove_run`), also those of a process that was killed.
+The orchestrator turns mailboxes on per schedule (``Schedule.mailbox``: a
+random token of the run's, part of the file names, so that two runs given the
+same run id never share one) for components it spawned on its own host, and
+removes a run's mailbox files when it closes the run (:func:`remove_run`),
+also those of a process that was killed.
 """
 
 from __future__ import annotations
@@ -95,28 +99,38 @@ def available() -> bool:
     return directory() is not None and _library() is not None
 
 
-def mailbox_path(run_id: str, sender: str, group: int | None = None) -> Path:
+def mailbox_path(run_id: str, sender: str, group: int | None = None, *, token: str = "") -> Path:
     """The mailbox file of ``sender``'s step messages (of ``group``) in run ``run_id``.
 
-    Both names are checked by the callers (:mod:`orchestrator.transport.keys`):
-    letters, digits, ``_``, ``-`` and ``.`` only.
+    ``token``: the orchestrator's random name for this run's mailboxes
+    (``Schedule.mailbox``), so two runs given the same run id never share a
+    file. The names are checked by the callers (:mod:`orchestrator.transport.keys`:
+    letters, digits, ``_``, ``-`` and ``.``; the token: hex digits).
     """
     d = directory()
     if d is None:
         raise ProtocolError("no shared-memory directory (/dev/shm) for step mailboxes")
+    mid = f"-{token}" if token else ""
     tail = "" if group is None else f"-g{int(group)}"
-    return d / f"panel-cosim-{run_id}-{sender}{tail}"
+    return d / f"panel-cosim-{run_id}{mid}-{sender}{tail}"
 
 
-def remove_run(run_id: str, senders: tuple[str, ...] = ("structure", "fluid")) -> int:
-    """Unlink every mailbox file of ``senders`` in run ``run_id`` (and their
-    half-made temporary files); returns how many there were. Only this run's:
-    not those of a run whose id extends this one (``<run_id>-2``)."""
+def remove_run(
+    run_id: str, senders: tuple[str, ...] = ("structure", "fluid"), *, token: str = ""
+) -> int:
+    """Unlink every mailbox file of ``senders`` in run ``run_id`` with ``token``
+    (:func:`mailbox_path`), and their half-made temporary files; returns how
+    many there were. Only this run's: not those of a run whose id extends this
+    one (``<run_id>-2``), nor those of another token."""
     d = directory()
     if d is None:
         return 0
     names = "|".join(re.escape(x) for x in senders)
-    mine = re.compile(rf"panel-cosim-{re.escape(run_id)}-(?:{names})(?:-g\d+)?(?:\..+)?")
+    mid = f"-{re.escape(token)}" if token else ""
+    # a temporary name adds "." and mkstemp's letters, digits and "_" (never "-")
+    mine = re.compile(
+        rf"panel-cosim-{re.escape(run_id)}{mid}-(?:{names})(?:-g\d+)?(?:\.[A-Za-z0-9_]+)?"
+    )
     count = 0
     for p in d.glob(f"panel-cosim-{run_id}-*"):
         if not mine.fullmatch(p.name):

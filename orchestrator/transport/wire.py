@@ -390,6 +390,16 @@ def encode_step(
 _STEP, _TIME = struct.Struct(">q"), struct.Struct(">d")  # big-endian int64, float64
 
 
+def _bin_header(n: int) -> bytes:
+    """msgpack's header of ``n`` bytes of bin data, in its shortest form (as
+    ``Packer.pack(bytes)`` writes it)."""
+    if n < 1 << 8:
+        return b"\xc4" + n.to_bytes(1, "big")
+    if n < 1 << 16:
+        return b"\xc5" + n.to_bytes(2, "big")
+    return b"\xc6" + n.to_bytes(4, "big")
+
+
 def _str(text: str, extra: int) -> bytes:
     """msgpack of the short string ``text``, its header ``extra`` (0, 1, 2 or 4)
     bytes longer than the shortest (fixstr, str8, str16, str32)."""
@@ -452,7 +462,7 @@ class _Layout:
             shape = tuple(int(x) for x in shapes[name])
             count = int(np.prod(shape, dtype=np.int64))
             head = p.pack(name) + p.pack_map_header(3)
-            rest = p.pack(list(shape)) + p.pack("data") + p.pack(bytes(count * 8))[: -count * 8]
+            rest = p.pack(list(shape)) + p.pack("data") + _bin_header(count * 8)
             # the data 8-byte aligned in the message (so in a receiver's buffer,
             # which starts aligned): 0-7 bytes of padding as wider msgpack
             # string headers of "dtype", "<f8" and "shape" (str8/16/32 for
