@@ -8,9 +8,7 @@ schedule are checked."""
 
 from __future__ import annotations
 
-import os
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -22,7 +20,14 @@ from orchestrator.recorder import read_results
 from orchestrator.transport.ensemble import group_sizes, run_ensemble
 from orchestrator.transport.host import LEADER, Schedule
 from tests.transport_procs import ENSEMBLE_STEPS as STEPS
-from tests.transport_procs import LOADS, rc19_file_case, serve_children
+from tests.transport_procs import (
+    LOADS,
+    in_thread,
+    kill_children,
+    rc19_file_case,
+    serve_children,
+    signal_and_wait,
+)
 
 SPAWN = """
 [components.structure]
@@ -95,17 +100,7 @@ def test_killed_fluid_stops_a_pipelined_run_keeping_the_steps_all_groups_complet
         _case(tmp_path, rom_file, f"f{b}", steps=200_000, extra=LOADS[b], placement=SPAWN)
         for b in range(3)
     ]
-    box: dict[str, object] = {}
-
-    def target() -> None:
-        try:
-            box["result"] = run_ensemble(cases, groups=2)
-        except BaseException as exc:  # noqa: BLE001 - inspected by the test
-            box["error"] = exc
-            box["at"] = time.monotonic()
-
-    thread = threading.Thread(target=target)
-    thread.start()
+    thread, box = in_thread(lambda: run_ensemble(cases, groups=2))
     results = [tmp_path / f"f{b}" / "results.h5" for b in range(3)]
     try:
         deadline = time.monotonic() + 60
@@ -117,25 +112,18 @@ def test_killed_fluid_stops_a_pipelined_run_keeping_the_steps_all_groups_complet
             time.sleep(0.02)
         time.sleep(0.5)  # well into the steps
         assert thread.is_alive(), box
-        (pid,) = serve_children("fluid")
-        os.kill(pid, signal.SIGKILL)
-        hit = time.monotonic()
-        thread.join(30)
-        assert not thread.is_alive()
-        err = box.get("error")
+        err, took = signal_and_wait("fluid", signal.SIGKILL, thread, box)
         assert isinstance(err, ComponentDiedError), box
         assert err.component == "fluid" and err.step is not None and err.step > 0
         assert "'fluid'" in str(err) and f"step {err.step}" in str(err)
-        assert box["at"] - hit <= 5.0
+        assert took <= 5.0
         for p in results:  # every member: all steps of all groups up to the failure
             got = read_results(p.parent)
             assert got.attrs["status"] == "failed"
             assert got.rows - 1 == err.step
         assert not serve_children(), "a component process was left behind"
     finally:
-        for pid in serve_children():
-            os.kill(pid, signal.SIGKILL)
-        thread.join(10)
+        kill_children(thread)
 
 
 @pytest.mark.timeout(90)

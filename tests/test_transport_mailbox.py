@@ -33,7 +33,15 @@ from orchestrator.recorder import read_results
 from orchestrator.transport import mailbox, wire
 from orchestrator.transport.host import FOLLOWER, SHM_MIN_BYTES, Schedule
 from orchestrator.transport.mailbox import MailboxReader, MailboxWriter, mailbox_path
-from tests.transport_procs import ENSEMBLE_STEPS, LOADS, rc19_file_case, serve_children
+from tests.transport_procs import (
+    ENSEMBLE_STEPS,
+    LOADS,
+    in_thread,
+    kill_children,
+    rc19_file_case,
+    serve_children,
+    signal_and_wait,
+)
 
 pytestmark = pytest.mark.skipif(
     not mailbox.available(), reason="no /dev/shm or no C compiler for the mailboxes"
@@ -616,17 +624,7 @@ def test_killed_fluid_stops_a_mailbox_ensemble_naming_it(tmp_path, rom_file, run
         _case(tmp_path, rom_file, f"f{b}", steps=200_000, transport="mailbox = true")
         for b in range(5)
     ]
-    box: dict[str, object] = {}
-
-    def target() -> None:
-        try:
-            box["result"] = run_ensemble(cases, run_id=run_id, groups=1)
-        except BaseException as exc:  # noqa: BLE001 - inspected by the test
-            box["error"] = exc
-            box["at"] = time.monotonic()
-
-    thread = threading.Thread(target=target)
-    thread.start()
+    thread, box = in_thread(lambda: run_ensemble(cases, run_id=run_id, groups=1))
     try:
         deadline = time.monotonic() + 60
         while len(_left(run_id)) < 2 and time.monotonic() < deadline and thread.is_alive():
@@ -637,21 +635,14 @@ def test_killed_fluid_stops_a_mailbox_ensemble_naming_it(tmp_path, rom_file, run
             f"panel-cosim-{run_id}-structure",
             f"panel-cosim-{run_id}-fluid",
         }
-        (pid,) = serve_children("fluid")
-        os.kill(pid, signal.SIGKILL)
-        hit = time.monotonic()
-        thread.join(30)
-        assert not thread.is_alive()
-        err = box.get("error")
+        err, took = signal_and_wait("fluid", signal.SIGKILL, thread, box)
         assert isinstance(err, ComponentDiedError), box
         assert err.component == "fluid" and "'fluid'" in str(err)
-        assert box["at"] - hit <= 5.0
+        assert took <= 5.0
         assert not _left(run_id), "the killed fluid's mailbox outlived the run"
         assert not serve_children(), "a component process was left behind"
     finally:
-        for pid in serve_children():
-            os.kill(pid, signal.SIGKILL)
-        thread.join(10)
+        kill_children(thread)
 
 
 @pytest.mark.timeout(120)

@@ -21,7 +21,16 @@ from orchestrator.run import run
 from orchestrator.transport import keys, wire
 from orchestrator.transport.distributed import run_distributed
 from orchestrator.transport.session import open_session, peer_settings
-from tests.transport_procs import endpoint, rc19_file_case, serve_children, start_serve, stop
+from tests.transport_procs import (
+    endpoint,
+    in_thread,
+    kill_children,
+    rc19_file_case,
+    serve_children,
+    signal_and_wait,
+    start_serve,
+    stop,
+)
 
 STEPS = 300
 
@@ -177,21 +186,7 @@ def test_two_runs_at_once_and_a_stray_publisher_do_not_cross(tmp_path, rom_file,
 
 
 def _run_in_thread(case):
-    box: dict[str, object] = {}
-
-    def target() -> None:
-        try:
-            box["result"] = run_distributed(case)
-        except BaseException as exc:  # noqa: BLE001 - inspected by the test
-            import traceback
-
-            box["error"] = exc
-            box["at"] = time.monotonic()
-            box["tb"] = traceback.format_exc()
-
-    t = threading.Thread(target=target)
-    t.start()
-    return t, box
+    return in_thread(lambda: run_distributed(case))
 
 
 @pytest.mark.timeout(120)
@@ -211,24 +206,17 @@ def test_dead_or_hung_component_stops_the_run_naming_it(tmp_path, rom_file, vict
             time.sleep(0.02)
         time.sleep(0.5)  # well into the steps
         assert thread.is_alive(), box
-        (pid,) = serve_children(victim)
-        os.kill(pid, sig)
-        hit = time.monotonic()
-        thread.join(30)
-        assert not thread.is_alive()
-        err = box.get("error")
+        err, took = signal_and_wait(victim, sig, thread, box)
         assert isinstance(err, ComponentDiedError), box
         assert err.component == victim and err.step is not None and err.step > 0
         assert f"'{victim}'" in str(err) and f"step {err.step}" in str(err)
-        assert box["at"] - hit <= 5.0  # detection and clean-up; the benchmark times detection
+        assert took <= 5.0  # detection and clean-up; the benchmark times detection
         got = read_results(results.parent)
         assert got.attrs["status"] == "failed"
         assert got.rows - 1 == err.step  # every completed step recorded, nothing after
         assert not serve_children(), "a component process was left behind"
     finally:
-        for pid in serve_children():
-            os.kill(pid, signal.SIGKILL)
-        thread.join(10)
+        kill_children(thread)
 
 
 @pytest.mark.timeout(120)

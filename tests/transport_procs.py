@@ -7,7 +7,10 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Sequence
+import threading
+import time
+import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from orchestrator.transport.session import free_tcp_port, loopback_endpoint
@@ -154,3 +157,42 @@ plots = false
 {extra}
 """
     return parse_case(text, tmp_path)
+
+
+def in_thread(fn: Callable[[], object]) -> tuple[threading.Thread, dict[str, object]]:
+    """Run ``fn()`` (a run) in a thread: its value lands in ``box["result"]``; what
+    it raises in ``box["error"]``, with ``box["at"]`` (monotonic s) and ``box["tb"]``."""
+    box: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            box["result"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - inspected by the test
+            box["error"] = exc
+            box["at"] = time.monotonic()
+            box["tb"] = traceback.format_exc()
+
+    thread = threading.Thread(target=target)
+    thread.start()
+    return thread, box
+
+
+def signal_and_wait(
+    name: str, sig: signal.Signals, thread: threading.Thread, box: dict[str, object]
+) -> tuple[object, float]:
+    """Send ``sig`` to this process's spawned ``name`` while the run of
+    :func:`in_thread` goes on, and wait (30 s at most) for the run to end.
+    Returns what the run raised and the seconds from the signal to it."""
+    (pid,) = serve_children(name)
+    os.kill(pid, sig)
+    hit = time.monotonic()
+    thread.join(30)
+    assert not thread.is_alive(), f"the run went on after {sig.name} of the {name}"
+    return box.get("error"), float(box.get("at", float("inf"))) - hit
+
+
+def kill_children(thread: threading.Thread) -> None:
+    """SIGKILL every spawned component this process has left, then join ``thread``."""
+    for pid in serve_children():
+        os.kill(pid, signal.SIGKILL)
+    thread.join(10)
