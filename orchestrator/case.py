@@ -571,14 +571,10 @@ class Case(_Section):
                 "in-process FMU structure): it redoes steps or evaluates the fluid inside "
                 "the structure's Newton loop; use 'loose'",
             )
+        placements = (("structure", self.components.structure), ("fluid", self.components.fluid))
         if self.transport.mailbox is True:
             away = {
-                n: p.where
-                for n, p in (
-                    ("structure", self.components.structure),
-                    ("fluid", self.components.fluid),
-                )
-                if p.where != "spawn" or p.router or p.connect
+                n: p.where for n, p in placements if p.where != "spawn" or p.router or p.connect
             }
             if away:
                 raise _KeyError(
@@ -587,14 +583,7 @@ class Case(_Section):
                     f"(got {away}): the mailboxes are shared memory of this host",
                 )
         if self.transport.low_latency is True:
-            others = {
-                n: p.where
-                for n, p in (
-                    ("structure", self.components.structure),
-                    ("fluid", self.components.fluid),
-                )
-                if p.where != "spawn"
-            }
+            others = {n: p.where for n, p in placements if p.where != "spawn"}
             if self.components.structure.fmu is not None:
                 raise _KeyError(
                     "transport.low_latency",

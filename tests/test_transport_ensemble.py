@@ -22,9 +22,9 @@ from orchestrator.transport.host import LEADER, Schedule
 from tests.transport_procs import ENSEMBLE_STEPS as STEPS
 from tests.transport_procs import (
     LOADS,
+    ensemble_case,
     in_thread,
     kill_children,
-    rc19_file_case,
     serve_children,
     signal_and_wait,
 )
@@ -38,14 +38,7 @@ where = "spawn"
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", placement=""):
-    return rc19_file_case(
-        tmp_path,
-        rom_file,
-        out,
-        steps=steps,
-        output="flush_every = 100",
-        extra=f"{extra}\n{placement}",
-    )
+    return ensemble_case(tmp_path, rom_file, out, steps=steps, extra=f"{extra}\n{placement}")
 
 
 def _assert_same(a, b) -> None:

@@ -36,9 +36,9 @@ from orchestrator.transport.mailbox import MailboxReader, MailboxWriter, mailbox
 from tests.transport_procs import (
     ENSEMBLE_STEPS,
     LOADS,
+    ensemble_case,
     in_thread,
     kill_children,
-    rc19_file_case,
     serve_children,
     signal_and_wait,
 )
@@ -537,14 +537,8 @@ STEPS = ENSEMBLE_STEPS
 
 
 def _case(tmp_path: Path, rom_file: Path, out: str, *, steps=STEPS, extra="", transport=""):
-    return rc19_file_case(
-        tmp_path,
-        rom_file,
-        out,
-        steps=steps,
-        output="flush_every = 100",
-        extra=f"{extra}\n{SPAWN}[transport]\n{transport}\n",
-    )
+    extra = f"{extra}\n{SPAWN}[transport]\n{transport}\n"
+    return ensemble_case(tmp_path, rom_file, out, steps=steps, extra=extra)
 
 
 class _Watch:

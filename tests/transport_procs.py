@@ -27,6 +27,11 @@ LOADS = (
 """The ensemble tests' member loads (``[load]`` tables), one per reference single run."""
 
 
+def ensemble_case(tmp: Path, rom_file: Path, out: str, *, steps: int = ENSEMBLE_STEPS, extra=""):
+    """An ensemble test's member case: the RC-19 file-ROM case, flushed every 100 steps."""
+    return rc19_file_case(tmp, rom_file, out, steps=steps, output="flush_every = 100", extra=extra)
+
+
 def endpoint() -> str:
     """A loopback TCP endpoint on a port that was free a moment ago."""
     return loopback_endpoint(free_tcp_port())
