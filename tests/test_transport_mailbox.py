@@ -359,16 +359,16 @@ def test_two_tokens_of_one_run_id_never_share_a_file(run_id) -> None:
 
 
 WRITER = """
-import sys, time
+import os, sys, time
 import numpy as np
 from orchestrator.transport import mailbox, wire
-run_id, n, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+run_id, n, seconds, stop = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 shapes = {"w": (n,), "dwdx": (n,), "dwdt": (n,)}
 sw = wire.StepWriter(run_id, "structure", shapes)
 box = mailbox.MailboxWriter(mailbox.mailbox_path(run_id, "structure"), sw.size)
 fields = {k: np.empty(s) for k, s in shapes.items()}
 k, end = 0, time.monotonic() + seconds
-while time.monotonic() < end:
+while time.monotonic() < end and not os.path.exists(stop):
     k += 1
     for a in fields.values():
         a.fill(float(k))
@@ -379,14 +379,16 @@ box.close()
 
 
 @pytest.mark.timeout(30)
-def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id) -> None:
-    """Messages of 2.4 MB written back to back by another process for 1.5 s:
-    every message taken decodes, has a later step than the one before, and
-    every element of its arrays is its step."""
+def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id, tmp_path) -> None:
+    """Messages of 2.4 MB written back to back by another process, until the
+    reader has taken 30 of them (15 s at most): every message taken decodes,
+    has a later step than the one before, and every element of its arrays is
+    its step."""
     n = 100_000
     root = Path(__file__).resolve().parents[1]
+    stop = tmp_path / "stop"
     proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER, run_id, str(n), "1.5"],
+        [sys.executable, "-c", WRITER, run_id, str(n), "15", str(stop)],
         cwd=root,
         stdout=subprocess.PIPE,
         text=True,
@@ -413,6 +415,8 @@ def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id) -> 
             msg = r.take()
             if msg is not None:
                 check(msg)
+                if len(steps) == 30:  # raced enough (a loaded machine takes few)
+                    stop.touch()
         last = int(proc.communicate(timeout=10)[0])
         msg = r.take()  # the writer's last message (the file is unlinked, still mapped)
         if msg is not None:

@@ -220,6 +220,61 @@ def test_dead_or_hung_component_stops_the_run_naming_it(tmp_path, rom_file, vict
 
 
 @pytest.mark.timeout(120)
+def test_a_survivor_that_does_not_answer_terminate_is_ended_by_signal(
+    tmp_path, rom_file, caplog
+) -> None:
+    """The structure is killed; the fluid's process lives on but never answers
+    ``terminate``: the run still ends within the fault bound, the fluid's
+    process is ended by signal and named in a warning."""
+    case = _case(tmp_path, rom_file, "deaf", steps=200_000, placement=SPAWN)
+    results = tmp_path / "deaf" / "results.h5"
+    thread, box = in_thread(
+        lambda: run_distributed(case, factory="tests.transport_procs:deaf_on_terminate")
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not results.exists() and time.monotonic() < deadline and thread.is_alive():
+            time.sleep(0.02)
+        time.sleep(0.3)
+        assert thread.is_alive(), box
+        err, took = signal_and_wait("structure", signal.SIGKILL, thread, box)
+        assert isinstance(err, ComponentDiedError) and err.component == "structure", box
+        assert took <= 5.0  # 1.5 s for the reply, then SIGTERM
+        assert "'fluid' did not answer terminate" in caplog.text
+        assert not serve_children(), "a component process was left behind"
+        assert read_results(results.parent).attrs["status"] == "failed"
+    finally:
+        kill_children(thread)
+
+
+@pytest.mark.timeout(60)
+def test_a_failing_shutdown_step_still_closes_the_session(
+    tmp_path, rom_file, monkeypatch, caplog
+) -> None:
+    """terminate raises: the run still ends its processes and closes its zenoh
+    session, whose callback threads would otherwise keep Python from exiting."""
+    from orchestrator.transport.remote import RemoteComponent
+
+    def broken(self) -> bool:  # noqa: ANN001
+        raise RuntimeError("broken terminate")
+
+    monkeypatch.setattr(RemoteComponent, "terminate", broken)
+
+    def blocking() -> set[threading.Thread]:  # the threads Python waits for at exit
+        return {t for t in threading.enumerate() if not t.daemon}
+
+    before = blocking()
+    result = run_distributed(_case(tmp_path, rom_file, "broken", placement=SPAWN))
+    assert result.status == "completed"
+    assert "broken terminate" in caplog.text
+    assert not serve_children()
+    deadline = time.monotonic() + 5  # zenoh's threads end shortly after the close
+    while blocking() - before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not blocking() - before
+
+
+@pytest.mark.timeout(120)
 def test_ensemble_members_equal_their_single_runs(tmp_path, rom_file, reference) -> None:
     from orchestrator.transport.ensemble import run_ensemble
 
@@ -389,11 +444,28 @@ def test_malformed_message_mid_run_stops_it_with_a_protocol_error(tmp_path, rom_
 
 
 @pytest.mark.timeout(90)
-def test_non_finite_state_stops_the_run_at_the_in_process_step(tmp_path, rom_file) -> None:
+@pytest.mark.parametrize("batches", ["default", "held"])
+def test_non_finite_state_stops_the_run_at_the_in_process_step(
+    tmp_path, rom_file, monkeypatch, batches
+) -> None:
     """NaN loads from step 120 on: the distributed run stops with the error, step
-    and time of the in-process run (the finiteness check is per record batch)."""
-    from components.errors import NonFiniteError
+    and time of the in-process run (the finiteness check is per record batch).
 
+    "held": the structure sends its records only every 50 steps, so that the
+    fluid's report of step 120 (in the second schedule: checkpoints every 100
+    steps) comes before steps 101-119, and the first schedule's last batch is
+    an empty final one that comes after its last step (which must not be taken
+    for the end of the second schedule)."""
+    from components.errors import NonFiniteError
+    from orchestrator.transport import distributed
+
+    if batches == "held":
+        schedule = distributed.Schedule
+
+        def held(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+            return schedule(*args, **{**kw, "record_max": 50, "record_interval_s": 60.0})
+
+        monkeypatch.setattr(distributed, "Schedule", held)
     extra = '[fluid]\nmodel = "tests.transport_procs:Blowup"\noptions = { after = 120 }\n'
     errors = []
     for where, placement in (("local", ""), ("spawn", SPAWN)):

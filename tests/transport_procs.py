@@ -137,6 +137,17 @@ class Blowup:
         return _Blowup(flow, **kw)
 
 
+def deaf_on_terminate(case, name: str):  # noqa: ANN001, ANN201
+    """A component factory (``--factory tests.transport_procs:deaf_on_terminate``):
+    the case's component, whose ``terminate`` never returns, so that its process
+    stays alive and answers no ``terminate`` call (a host stuck in its shutdown)."""
+    from orchestrator.assembly import make_component
+
+    comp = make_component(case, name)
+    comp.terminate = lambda: time.sleep(3600)
+    return comp
+
+
 def rc19_file_case(
     tmp_path: Path, rom_file: Path, out: str, *, steps: int, output: str = "", extra: str = ""
 ):

@@ -251,6 +251,7 @@ class Cluster:
         self._last_step = 0
         self._pending: deque[tuple[int, Fields]] = deque()
         self._final_seen = False
+        self._k0 = 0  # the first step of the current schedule
         self._failure: BaseException | None = None
         self._last_progress = time.monotonic()
         self.stall_s = max(m.timeout_s for m in self.members.values())
@@ -475,6 +476,7 @@ class Cluster:
         use = self.mailbox and (self._mailbox_all or largest >= SHM_MIN_BYTES)
         use_mailbox = self.mailbox_token if use else ""
         self._final_seen = False
+        self._k0 = int(k0)
         self._last_progress = time.monotonic()
         self._pending.clear()
         self._last_step = k0  # steps before k0 are done (a resumed run starts later)
@@ -604,9 +606,11 @@ class Cluster:
 
     def _queue_batch(self, env: wire.Envelope, expect: Mapping[str, tuple[int, ...]]) -> None:
         body = env.body if isinstance(env.body, dict) else {}
+        count = int(body.get("count", 0))
+        if count == 0 and body.get("k0", self._k0) != self._k0:
+            return  # the last schedule's final (empty) batch, come after its last step
         if body.get("final"):
             self._final_seen = True  # the leader's schedule is over: nothing more will come
-        count = int(body.get("count", 0))
         if count == 0:
             return
         first = env.step
@@ -684,24 +688,44 @@ class Cluster:
     # -- end ------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Terminate the components, end the spawned processes, close the session."""
+        """Terminate the components, end the spawned processes, close the session.
+
+        Every part runs even if one before it fails (logged): a session left
+        open would keep this process from exiting (zenoh's callback threads).
+        """
         self._closed.set()
+        try:
+            self._end_processes()
+        finally:
+            self._release()
+
+    def _end_processes(self) -> None:
         if self._ticker is not None:
             self._ticker.join(2.0)
         if self.liveliness is not None:
             self.liveliness.closing = True
         if not self._hung:  # a hung process answers no call: do not wait for it
             for h in self.handles.values():
-                h.abort()
-            for h in self.handles.values():
-                h.terminate()
+                try:
+                    h.terminate()  # also ends a schedule still running
+                except Exception:
+                    log.exception("terminate of %r", h.name)
         for m in self.members.values():
-            if m.spawned is not None:
-                lost = self._hung or (
-                    self.liveliness is not None and not self.liveliness.is_alive(m.name)
-                )
-                # a process that lost its token is dead or stopped: no grace for it
-                m.spawned.stop(grace_s=0.0 if lost else 2.0)
+            if m.spawned is None:
+                continue
+            lost = self._hung or (
+                self.liveliness is not None and not self.liveliness.is_alive(m.name)
+            )
+            h = self.handles.get(m.name)
+            # a process that lost its token is dead or stopped: no grace for it;
+            # one that is alive but did not answer terminate gets SIGTERM at once
+            grace = 0.0 if lost else 0.1 if h is not None and h.unanswered else 2.0
+            try:
+                m.spawned.stop(grace_s=grace)
+            except Exception:
+                log.exception("could not end the spawned %s (pid %d)", m.name, m.spawned.pid)
+
+    def _release(self) -> None:
         if self.liveliness is not None:
             self.liveliness.close()
         for ent in (self._token, self._reports, self._data):

@@ -428,8 +428,9 @@ class ComponentHost:
                 )
             )
             return
-        if isinstance(env.body, dict) and env.body.get("op") == "abort":
-            self._wake("abort requested by the orchestrator")
+        op = env.body.get("op") if isinstance(env.body, dict) else None
+        if op in ("abort", "terminate"):  # answered in the serve loop: end a schedule first
+            self._wake(f"{op} requested by the orchestrator")
         self._control.put((query, env))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
@@ -919,8 +920,9 @@ class _RecordBatch:
 
     A batch is one ``fields`` message on ``record/<name>`` whose header step is
     the first step in it and whose arrays are stacked on a new leading axis
-    (steps). ``body = {"count": K, "final": bool}``; ``final`` marks the last
-    batch of a schedule (sent also when the schedule ends early).
+    (steps). ``body = {"count": K, "final": bool, "k0": k0}``; ``final`` marks
+    the last batch of a schedule (sent also when the schedule ends early),
+    ``k0`` the schedule (its first step) the batch belongs to.
 
     The rows are copied into buffers of ``record_max`` rows allocated at the
     first step, so a step costs one small copy per field and a batch one encode
@@ -993,7 +995,7 @@ class _RecordBatch:
             first,
             first * self.s.dt,
             fields=stacked,
-            body={"count": self.count, "final": final},
+            body={"count": self.count, "final": final, "k0": self.s.k0},
         )
         self.host._records.put(msg)
         self.first, self.count = None, 0

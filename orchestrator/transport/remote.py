@@ -100,6 +100,12 @@ class Liveliness:
             pass
 
 
+TERMINATE_S = 5.0
+"""How long, in s, :meth:`RemoteComponent.terminate` waits for the reply."""
+TERMINATE_AFTER_LOSS_S = 1.5
+"""The same once a process of the run lost its liveliness token (a crash)."""
+
+
 class RemoteComponent:
     """A component served by a :class:`~orchestrator.transport.host.ComponentHost`.
 
@@ -131,6 +137,7 @@ class RemoteComponent:
         self.timeout_s = timeout_s
         self._key = keys.rpc(run_id, name)
         self.terminated = False
+        self.unanswered = False  # alive, yet no reply to terminate: to be ended by signal
 
     def call(
         self, op: str, args: Mapping[str, Any] | None = None, *, timeout: float | None = None
@@ -222,19 +229,37 @@ class RemoteComponent:
             args["outputs"] = dict(outputs)
         self.call("set_state", args)
 
-    def terminate(self) -> None:
-        """Ask the process to terminate its component and exit (best effort)."""
+    def terminate(self) -> bool:
+        """Ask the process to terminate its component and exit (best effort).
+
+        A running schedule is ended first (the call wakes it). The reply is
+        awaited :data:`TERMINATE_S` s, or :data:`TERMINATE_AFTER_LOSS_S` s once
+        any process of the run lost its token: a survivor of a crash that does
+        not answer at once is not waited on (its spawner ends the process).
+
+        Returns
+        -------
+        bool
+            False when the process is alive and did not answer within that time.
+        """
         if self.terminated:
-            return
+            return True
         self.terminated = True
         self.liveliness.closing = True  # the tokens that vanish now are expected
-        if self.liveliness.is_alive(self.name):
-            try:
-                self.call("terminate", timeout=5.0)
-            except ComponentDiedError:
-                pass  # it exited before its reply got out: what terminate asked for
-            except Exception as exc:  # the run's own error matters more
-                log.warning("terminate of %r failed: %s", self.name, exc)
+        if not self.liveliness.is_alive(self.name):
+            return True
+        timeout = TERMINATE_AFTER_LOSS_S if self.liveliness.lost else TERMINATE_S
+        try:
+            self.call("terminate", timeout=timeout)
+        except ComponentDiedError as exc:
+            if self.liveliness.is_alive(self.name):
+                log.warning("%r did not answer terminate: %s", self.name, exc)
+                self.unanswered = True
+                return False
+            # it exited before its reply got out: what terminate asked for
+        except Exception as exc:  # the run's own error matters more
+            log.warning("terminate of %r failed: %s", self.name, exc)
+        return True
 
     # -- beyond the contract -------------------------------------------------------
 
@@ -250,11 +275,3 @@ class RemoteComponent:
     def run(self, schedule: Mapping[str, Any]) -> None:
         """Hand out a schedule (returns once accepted; the steps stream on)."""
         self.call("run", schedule)
-
-    def abort(self) -> None:
-        """End the current schedule early (best effort)."""
-        if self.liveliness.is_alive(self.name):
-            try:
-                self.call("abort", timeout=2.0)
-            except Exception as exc:
-                log.debug("abort of %r: %s", self.name, exc)
