@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_transport.py [--steps 1000] [--repeat 12]
     .venv/bin/python benchmarks/bench_transport.py --ensembles-only [--repeat 12]
+    .venv/bin/python benchmarks/bench_transport.py --faults-only
 
 All figures come from one run on this machine, loopback only:
 
@@ -52,9 +53,11 @@ All figures come from one run on this machine, loopback only:
 * ``cpu``: CPU time per round trip / step of each process (all its threads,
   zenoh's included), over the same interleaved blocks (a polling process
   counts its polling).
-* ``detection``: time from SIGKILL / SIGSTOP of the fluid process to the
-  orchestrator's fault (liveliness token gone; lease 1 s for the stop).
-  Target: <= 2 s.
+* ``detection``: time from SIGKILL / SIGSTOP of the fluid process (and
+  SIGKILL of the structure) to the orchestrator's fault (liveliness token
+  gone; lease 1 s for the stop). Target: <= 2 s. ``run over``: to the end of
+  the clean-up (the survivor terminated, both processes reaped, the session
+  closed).
 
 Floor and distributed blocks of every mode are interleaved ``--repeat``
 times; a ratio is the median over the pairs (each pair ran under about the
@@ -389,8 +392,11 @@ def _in_process_ensemble(case, b: int, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def _detection(case, factory: str | None, sig: signal.Signals) -> float:
-    """Seconds from signalling the fluid to the orchestrator's fault."""
+def _detection(
+    case, factory: str | None, sig: signal.Signals, victim: str = "fluid"
+) -> tuple[float, float]:
+    """Seconds from signalling ``victim`` to the orchestrator's fault, and to the
+    end of the clean-up (the other process terminated, both reaped, session closed)."""
     from components.errors import ComponentDiedError
 
     d = Distributed(case, factory)
@@ -404,15 +410,19 @@ def _detection(case, factory: str | None, sig: signal.Signals) -> float:
 
     t = threading.Thread(target=loop)
     t.start()
+    closed = False
     try:
         time.sleep(1.0)
-        pid = d.cluster.members["fluid"].spawned.pid
+        pid = d.cluster.members[victim].spawned.pid
         hit = time.monotonic()
         os.kill(pid, sig)
         t.join(30)
-        return box.get("raised", float("nan")) - hit
-    finally:
         d.close()
+        closed = True
+        return box.get("raised", float("nan")) - hit, time.monotonic() - hit
+    finally:
+        if not closed:
+            d.close()
 
 
 def main() -> None:
@@ -422,6 +432,7 @@ def main() -> None:
     ap.add_argument(
         "--ensembles-only", action="store_true", help="only the ensemble lines (B = 1, 8, 64)"
     )
+    ap.add_argument("--faults-only", action="store_true", help="only the detection lines")
     ap.add_argument("--echo", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
@@ -435,6 +446,9 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-transport-"))
     if args.ensembles_only:
         _ensembles(factory, tmp, args.repeat)
+        return
+    if args.faults_only:
+        _faults(factory, tmp)
         return
     steps = args.steps
     case = _case(steps * (args.repeat + 3) + 1000, tmp)
@@ -557,10 +571,22 @@ def main() -> None:
 
     _ensembles(factory, tmp, args.repeat)
 
+    _faults(factory, tmp)
+
+
+def _faults(factory: str | None, tmp: Path) -> None:
+    """The detection lines: kill and stop of the fluid, kill of the structure."""
     long = _case(400_000, tmp)
-    for sig in (signal.SIGKILL, signal.SIGSTOP):
-        dt = _detection(long, factory, sig)
-        print(f"detection {sig.name:8s}             {dt:8.2f} s   (target <= 2 s)")
+    for victim, sig in (
+        ("fluid", signal.SIGKILL),
+        ("fluid", signal.SIGSTOP),
+        ("structure", signal.SIGKILL),
+    ):
+        dt, over = _detection(long, factory, sig, victim)
+        print(
+            f"detection {sig.name:7s} {victim:9s}   {dt:8.2f} s   (target <= 2 s); "
+            f"run over, processes ended: {over:.2f} s"
+        )
 
 
 def _ensembles(factory: str | None, tmp: Path, repeat: int) -> None:

@@ -84,7 +84,15 @@ def test_fluid_process_rejects_malformed_messages_and_keeps_serving(tmp_path) ->
             assert env.step == k and env.sender == "fluid"
             expected = local.step(k * DT, DT, kin_k)["p"]
             assert env.fields["p"].tobytes() == expected.tobytes()
-        fluid.terminate()
+        # terminate also ends a running schedule: answered at once, not after
+        # the 1000 steps that never come
+        fluid.run(Schedule(2, 1000, DT, FOLLOWER, reads).to_wire())
+        pub.put(wire.encode(RUN, "fields", "structure", 2, 2 * DT, fields=kin))
+        env = wire.decode(outputs.recv().payload.to_bytes(), run_id=RUN, kinds=("fields",))
+        assert env.step == 2
+        t0 = time.monotonic()
+        assert fluid.call("terminate", timeout=10.0) is None
+        assert time.monotonic() - t0 < 5.0
         assert proc.wait(10) == 0
         del token_o, token_s
     finally:
@@ -138,3 +146,32 @@ def test_a_failed_grouped_schedule_keeps_the_last_outputs_and_publishes_nothing(
     with pytest.raises(SimulationError, match="ensemble member 3: "):
         ComponentHost._steps_grouped(host, s, None)
     assert host._last_outputs is outputs and host._published is None
+
+
+@pytest.mark.timeout(30)
+def test_a_call_nobody_answers_fails_naming_the_call_and_the_wait() -> None:
+    """A live component that never replies: the call ends after its timeout
+    with ComponentDiedError, whether zenoh's own query timeout (an error reply
+    ``Timeout``, not a protocol message) or the caller's deadline comes first."""
+    from components.errors import ComponentDiedError
+
+    session = open_session(peer_settings([endpoint()], []))
+    held = []  # the queries, never answered
+    try:
+        queryable = session.declare_queryable(keys.rpc(RUN, "mute"), held.append)
+        token = session.liveliness().declare_token(keys.alive(RUN, "mute"))
+        live = Liveliness(session, RUN)
+        assert not live.wait_for(("mute",), 10.0)
+        mute = RemoteComponent(session, RUN, "mute", live, timeout_s=0.3)
+        for _ in range(5):
+            t0 = time.monotonic()
+            with pytest.raises(
+                ComponentDiedError, match=r"'mute'.*no reply to 'describe' within 0\.3 s"
+            ):
+                mute.call("describe")
+            assert time.monotonic() - t0 < 5.0
+        assert len(held) == 5
+        del queryable, token
+    finally:
+        held.clear()
+        session.close()

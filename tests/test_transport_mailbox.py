@@ -378,17 +378,17 @@ box.close()
 """
 
 
-@pytest.mark.timeout(30)
+@pytest.mark.timeout(45)
 def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id, tmp_path) -> None:
     """Messages of 2.4 MB written back to back by another process, until the
-    reader has taken 30 of them (15 s at most): every message taken decodes,
-    has a later step than the one before, and every element of its arrays is
-    its step."""
+    reader has taken 30 of them and raced it for 1.5 s (12 s at most): every
+    message taken decodes, has a later step than the one before, and every
+    element of its arrays is its step."""
     n = 100_000
     root = Path(__file__).resolve().parents[1]
     stop = tmp_path / "stop"
     proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER, run_id, str(n), "15", str(stop)],
+        [sys.executable, "-c", WRITER, run_id, str(n), "12", str(stop)],
         cwd=root,
         stdout=subprocess.PIPE,
         text=True,
@@ -402,6 +402,7 @@ def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id, tmp
             time.sleep(0.001)
         assert r is not None, "the writer never created its mailbox"
         steps: list[int] = []
+        raced = time.monotonic()
 
         def check(msg: bytes) -> None:
             env = wire.decode(msg, run_id=run_id, kinds=("fields",))
@@ -415,8 +416,8 @@ def test_a_reader_racing_a_writer_process_never_takes_a_torn_message(run_id, tmp
             msg = r.take()
             if msg is not None:
                 check(msg)
-                if len(steps) == 30:  # raced enough (a loaded machine takes few)
-                    stop.touch()
+                if len(steps) >= 30 and time.monotonic() - raced > 1.5:
+                    stop.touch()  # raced enough (a loaded machine takes few)
         last = int(proc.communicate(timeout=10)[0])
         msg = r.take()  # the writer's last message (the file is unlinked, still mapped)
         if msg is not None:

@@ -221,11 +221,22 @@ def test_dead_or_hung_component_stops_the_run_naming_it(tmp_path, rom_file, vict
 
 @pytest.mark.timeout(120)
 def test_a_survivor_that_does_not_answer_terminate_is_ended_by_signal(
-    tmp_path, rom_file, caplog
+    tmp_path, rom_file, caplog, monkeypatch
 ) -> None:
     """The structure is killed; the fluid's process lives on but never answers
-    ``terminate``: the run still ends within the fault bound, the fluid's
-    process is ended by signal and named in a warning."""
+    ``terminate``: the run still ends within the fault bound, the killed
+    process is reaped at once, the deaf one gets SIGTERM after 0.1 s, and a
+    warning names it."""
+    from orchestrator.transport.launch import Spawned
+
+    graces: dict[str, float] = {}
+    stop_process = Spawned.stop
+
+    def spied(self, grace_s: float = 2.0) -> None:  # noqa: ANN001
+        graces[self.name] = grace_s
+        stop_process(self, grace_s)
+
+    monkeypatch.setattr(Spawned, "stop", spied)
     case = _case(tmp_path, rom_file, "deaf", steps=200_000, placement=SPAWN)
     results = tmp_path / "deaf" / "results.h5"
     thread, box = in_thread(
@@ -240,6 +251,7 @@ def test_a_survivor_that_does_not_answer_terminate_is_ended_by_signal(
         err, took = signal_and_wait("structure", signal.SIGKILL, thread, box)
         assert isinstance(err, ComponentDiedError) and err.component == "structure", box
         assert took <= 5.0  # 1.5 s for the reply, then SIGTERM
+        assert graces == {"structure": 0.0, "fluid": 0.1}
         assert "'fluid' did not answer terminate" in caplog.text
         assert not serve_children(), "a component process was left behind"
         assert read_results(results.parent).attrs["status"] == "failed"
@@ -248,25 +260,45 @@ def test_a_survivor_that_does_not_answer_terminate_is_ended_by_signal(
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.parametrize("broken", ["terminate", "ending"])
 def test_a_failing_shutdown_step_still_closes_the_session(
-    tmp_path, rom_file, monkeypatch, caplog
+    tmp_path, rom_file, monkeypatch, caplog, broken
 ) -> None:
-    """terminate raises: the run still ends its processes and closes its zenoh
-    session, whose callback threads would otherwise keep Python from exiting."""
+    """A part of the shutdown raises (a component's terminate; the ending of
+    the processes as a whole): the run still ends its processes and closes
+    its zenoh session, whose callback threads would otherwise keep Python
+    from exiting."""
+    from orchestrator.transport.distributed import Cluster
     from orchestrator.transport.remote import RemoteComponent
 
-    def broken(self) -> bool:  # noqa: ANN001
+    def broken_terminate(self) -> None:  # noqa: ANN001
         raise RuntimeError("broken terminate")
 
-    monkeypatch.setattr(RemoteComponent, "terminate", broken)
+    end_processes = Cluster._end_processes
+
+    def broken_ending(self) -> None:  # noqa: ANN001
+        end_processes(self)
+        raise RuntimeError("broken ending")
+
+    if broken == "terminate":
+        monkeypatch.setattr(RemoteComponent, "terminate", broken_terminate)
+    else:
+        monkeypatch.setattr(Cluster, "_end_processes", broken_ending)
 
     def blocking() -> set[threading.Thread]:  # the threads Python waits for at exit
         return {t for t in threading.enumerate() if not t.daemon}
 
     before = blocking()
-    result = run_distributed(_case(tmp_path, rom_file, "broken", placement=SPAWN))
-    assert result.status == "completed"
-    assert "broken terminate" in caplog.text
+    case = _case(tmp_path, rom_file, "broken", placement=SPAWN)
+    if broken == "terminate":
+        assert run_distributed(case).status == "completed"
+        logged = [
+            r.getMessage() for r in caplog.records if r.name == "orchestrator.transport.distributed"
+        ]
+        assert "terminate of 'structure'" in logged and "terminate of 'fluid'" in logged
+    else:
+        with pytest.raises(RuntimeError, match="broken ending"):
+            run_distributed(case)
     assert not serve_children()
     deadline = time.monotonic() + 5  # zenoh's threads end shortly after the close
     while blocking() - before and time.monotonic() < deadline:

@@ -608,7 +608,7 @@ class Cluster:
         body = env.body if isinstance(env.body, dict) else {}
         count = int(body.get("count", 0))
         if count == 0 and body.get("k0", self._k0) != self._k0:
-            return  # the last schedule's final (empty) batch, come after its last step
+            return  # the last schedule's final (empty) batch, which came after its last step
         if body.get("final"):
             self._final_seen = True  # the leader's schedule is over: nothing more will come
         if count == 0:
@@ -699,7 +699,18 @@ class Cluster:
         finally:
             self._release()
 
+    def _grace(self, name: str) -> float:
+        """Seconds the spawned ``name`` gets to exit by itself before SIGTERM
+        (:meth:`~orchestrator.transport.launch.Spawned.stop`; 0: SIGKILL at once)."""
+        if self._hung or (self.liveliness is not None and name in self.liveliness.lost):
+            return 0.0  # dead or stopped before the close: nothing to wait for
+        h = self.handles.get(name)
+        if h is not None and h.unanswered:
+            return 0.1  # alive, but it did not answer terminate
+        return 2.0  # it answered terminate (or was never asked): it is exiting
+
     def _end_processes(self) -> None:
+        """Terminate every live component, then end the spawned processes."""
         if self._ticker is not None:
             self._ticker.join(2.0)
         if self.liveliness is not None:
@@ -710,22 +721,17 @@ class Cluster:
                     h.terminate()  # also ends a schedule still running
                 except Exception:
                     log.exception("terminate of %r", h.name)
-        for m in self.members.values():
-            if m.spawned is None:
-                continue
-            lost = self._hung or (
-                self.liveliness is not None and not self.liveliness.is_alive(m.name)
-            )
-            h = self.handles.get(m.name)
-            # a process that lost its token is dead or stopped: no grace for it;
-            # one that is alive but did not answer terminate gets SIGTERM at once
-            grace = 0.0 if lost else 0.1 if h is not None and h.unanswered else 2.0
+        graces = {m.name: self._grace(m.name) for m in self.members.values() if m.spawned}
+        # the lost first: a stopped peer's open link would slow the others' exit
+        for name in sorted(graces, key=graces.__getitem__):
+            m = self.members[name]
             try:
-                m.spawned.stop(grace_s=grace)
+                m.spawned.stop(grace_s=graces[name])
             except Exception:
                 log.exception("could not end the spawned %s (pid %d)", m.name, m.spawned.pid)
 
     def _release(self) -> None:
+        """Close the zenoh session and remove the run's files (case copy, mailboxes, logs)."""
         if self.liveliness is not None:
             self.liveliness.close()
         for ent in (self._token, self._reports, self._data):

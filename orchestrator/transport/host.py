@@ -17,8 +17,8 @@ The hot path polls, then blocks on, the data subscriber's FIFO (the fastest
 receive the zenoh Python API offers), or in a schedule with ``mailbox`` the
 upstream's same-host mailbox (:mod:`orchestrator.transport.mailbox`) and the
 same FIFO for doorbells. It has no timeout, so every event that must end the
-wait (a peer's liveliness token vanishing, an ``abort`` call) is delivered as a
-session-local ``fault`` message on the same key. A message that fails the
+wait (a peer's liveliness token vanishing, an ``abort`` or ``terminate`` call)
+is delivered as a session-local ``fault`` message on the same key. A message that fails the
 protocol checks is rejected, reported on ``report/<name>`` and the wait goes on;
 the orchestrator decides to stop the run.
 """
@@ -331,7 +331,7 @@ class StepSubscriber:
 
 
 class _Abort(Exception):
-    """The current schedule must end (peer gone, abort call)."""
+    """The current schedule must end (peer gone, abort or terminate call)."""
 
 
 class ComponentHost:
@@ -377,6 +377,7 @@ class ComponentHost:
         self._control: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
+        self._wakes: list[str] = []  # the reasons of every _wake, in order
         self._orchestrator_seen = False
         # (step, groups) of the last outputs published as a whole step
         self._published: tuple[int, tuple[int, ...]] | None = None
@@ -455,6 +456,9 @@ class ComponentHost:
             wire.encode(self.run_id, "fault", self.name, -1, 0.0, body=reason),
             allowed_destination=zenoh.Locality.SESSION_LOCAL,
         )
+        with self._alive_cv:  # and a schedule still waiting for its peers
+            self._wakes.append(reason)
+            self._alive_cv.notify_all()
 
     def _report(self, exc: BaseException, *, step: int) -> None:
         body = codec.error_to_wire(exc)
@@ -577,7 +581,10 @@ class ComponentHost:
     def _wait_for(self, names: tuple[str, ...], timeout: float) -> None:
         deadline = time.monotonic() + timeout
         with self._alive_cv:
+            woken = len(self._wakes)
             while not all(n in self._alive for n in names):
+                if len(self._wakes) > woken:
+                    raise _Abort(self._wakes[-1])
                 left = deadline - time.monotonic()
                 if left <= 0:
                     missing = [n for n in names if n not in self._alive]

@@ -37,6 +37,16 @@ class Liveliness:
     on_lost : callable, optional
         ``on_lost(name)``, called from a zenoh thread when a process that was
         alive loses its token (killed, crashed, or silent past the lease).
+
+    Attributes
+    ----------
+    lost : dict of str to float
+        The processes whose token vanished before the run began to close
+        (killed, crashed, stopped past the lease), with the time of the loss
+        (monotonic s). Tokens that vanish once ``closing`` is set (a process
+        exiting after ``terminate``) are not counted.
+    closing : bool
+        Set when the orchestrator starts to end the processes.
     """
 
     def __init__(
@@ -59,7 +69,8 @@ class Liveliness:
                 self._alive.add(who)
             elif who in self._alive:
                 self._alive.discard(who)
-                self.lost[who] = time.monotonic()
+                if not self.closing:
+                    self.lost[who] = time.monotonic()
                 lost = True
             self._cv.notify_all()
         if lost:
@@ -103,7 +114,8 @@ class Liveliness:
 TERMINATE_S = 5.0
 """How long, in s, :meth:`RemoteComponent.terminate` waits for the reply."""
 TERMINATE_AFTER_LOSS_S = 1.5
-"""The same once a process of the run lost its liveliness token (a crash)."""
+"""The same once a process of the run was lost (its liveliness token vanished
+before the run began to close: killed, crashed, stopped)."""
 
 
 class RemoteComponent:
@@ -170,7 +182,9 @@ class RemoteComponent:
             consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE),
             target=zenoh.QueryTarget.ALL,
         )
-        deadline = time.monotonic() + timeout
+        # zenoh ends the query at ``timeout`` (an error reply); this is the backstop
+        deadline = time.monotonic() + timeout + 0.5
+        gone: float | None = None  # when the token was first seen gone
         while True:
             try:
                 reply = replies.try_recv()
@@ -183,16 +197,31 @@ class RemoteComponent:
                 ) from None
             if reply is not None:
                 break
+            now = time.monotonic()
             if not self.liveliness.is_alive(self.name):
-                raise ComponentDiedError(f"died during {op!r}", component=self.name)
-            if time.monotonic() > deadline:
+                # the reply of a process that exits at once (terminate) can be
+                # handed over just after the news of its token's end
+                gone = now if gone is None else gone
+                if now - gone > 0.05:
+                    raise ComponentDiedError(f"died during {op!r}", component=self.name)
+            if now > deadline:
                 raise ComponentDiedError(
                     f"no reply to {op!r} within {timeout:g} s", component=self.name
                 )
             time.sleep(0.0005)
         sample = reply.ok
-        data = sample.payload.to_bytes() if sample is not None else reply.err.payload.to_bytes()
-        env = wire.decode(data, run_id=self.run_id, kinds=("reply",))
+        if sample is not None:
+            env = wire.decode(sample.payload.to_bytes(), run_id=self.run_id, kinds=("reply",))
+        else:
+            data = reply.err.payload.to_bytes()
+            try:  # a component's own error reply (a request it could not decode)
+                env = wire.decode(data, run_id=self.run_id, kinds=("reply",))
+            except ProtocolError:  # zenoh's, e.g. its query timeout: no reply came
+                text = data.decode(errors="replace")[:80]
+                raise ComponentDiedError(
+                    f"no reply to {op!r} within {timeout:g} s (zenoh: {text})",
+                    component=self.name,
+                ) from None
         body = env.body if isinstance(env.body, dict) else {}
         if "error" in body:
             raise codec.error_from_wire(body["error"], self.name)
@@ -229,25 +258,22 @@ class RemoteComponent:
             args["outputs"] = dict(outputs)
         self.call("set_state", args)
 
-    def terminate(self) -> bool:
+    def terminate(self) -> None:
         """Ask the process to terminate its component and exit (best effort).
 
         A running schedule is ended first (the call wakes it). The reply is
         awaited :data:`TERMINATE_S` s, or :data:`TERMINATE_AFTER_LOSS_S` s once
-        any process of the run lost its token: a survivor of a crash that does
-        not answer at once is not waited on (its spawner ends the process).
-
-        Returns
-        -------
-        bool
-            False when the process is alive and did not answer within that time.
+        a process of the run was lost (:attr:`Liveliness.lost`): a survivor of
+        a crash that does not answer at once is not waited on. An alive
+        process that does not answer is logged and marked ``unanswered`` (its
+        spawner then ends it by signal).
         """
         if self.terminated:
-            return True
+            return
         self.terminated = True
         self.liveliness.closing = True  # the tokens that vanish now are expected
         if not self.liveliness.is_alive(self.name):
-            return True
+            return
         timeout = TERMINATE_AFTER_LOSS_S if self.liveliness.lost else TERMINATE_S
         try:
             self.call("terminate", timeout=timeout)
@@ -255,11 +281,9 @@ class RemoteComponent:
             if self.liveliness.is_alive(self.name):
                 log.warning("%r did not answer terminate: %s", self.name, exc)
                 self.unanswered = True
-                return False
-            # it exited before its reply got out: what terminate asked for
+            # else it exited before its reply got out: what terminate asked for
         except Exception as exc:  # the run's own error matters more
             log.warning("terminate of %r failed: %s", self.name, exc)
-        return True
 
     # -- beyond the contract -------------------------------------------------------
 
