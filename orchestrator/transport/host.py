@@ -18,9 +18,9 @@ receive the zenoh Python API offers), or in a schedule with ``mailbox`` the
 upstream's same-host mailbox (:mod:`orchestrator.transport.mailbox`) and the
 same FIFO for doorbells. It has no timeout, so every event that must end the
 wait (a peer's liveliness token vanishing, an ``abort`` or ``terminate`` call)
-is delivered as a session-local ``fault`` message on the same key. A message that fails the
-protocol checks is rejected, reported on ``report/<name>`` and the wait goes on;
-the orchestrator decides to stop the run.
+is delivered as a session-local ``fault`` message on the same key. A message
+that fails the protocol checks is rejected, reported on ``report/<name>`` and
+the wait goes on; the orchestrator decides to stop the run.
 """
 
 from __future__ import annotations
